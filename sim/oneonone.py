@@ -1,0 +1,123 @@
+"""The 1-vs-1 perimeter game with equal speeds (Shishika and Kumar, CDC 2018).
+
+The intruder at polar (r, theta) can breach at any perimeter point beta with
+|beta - theta| <= acos(1/r). The arrival margin of beta against a defender at phi is
+    m(beta) = arc(phi, beta) - |p - (cos beta, sin beta)|
+(defender time minus intruder time) and the game value is V = max_beta m(beta).
+Inside the reachable interval |d dist / d beta| < 1 while arc has slope +-1, so m is
+monotone between the kinks of arc: the maximum is at one of the two tangent points or
+at the point opposite the defender. The defender wins iff V < eps.
+
+Everything broadcasts: angles (...), positions (..., 2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+EPS = 0.1  # capture radius
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def arc(phi: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """Shorter arc length between perimeter angles phi and beta."""
+    return np.abs(wrap(beta - phi))
+
+
+def check_inputs(defender_angle, intruder_xy) -> tuple[np.ndarray, np.ndarray]:
+    """Validate and convert; raises ValueError with a plain message."""
+    phi = np.asarray(defender_angle, dtype=np.float64)
+    p = np.asarray(intruder_xy, dtype=np.float64)
+    if p.ndim == 0 or p.shape[-1] != 2:
+        raise ValueError(f"intruder_xy must have shape (..., 2), got {p.shape}")
+    if not np.all(np.isfinite(phi)):
+        raise ValueError("defender_angle contains NaN or inf")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("intruder_xy contains NaN or inf")
+    try:
+        np.broadcast_shapes(phi.shape, p.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"shapes do not broadcast: defender_angle {phi.shape} vs intruder_xy {p.shape}"
+        ) from None
+    r = np.hypot(p[..., 0], p[..., 1])
+    if np.any(r <= 1.0):
+        raise ValueError("intruder positions must lie outside the unit disc (|p| > 1)")
+    return phi, p
+
+
+def solve(phi: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unchecked core: (V, beta_star), the value and the intruder's best breaching point."""
+    px, py = p[..., 0], p[..., 1]
+    r = np.maximum(np.hypot(px, py), 1.0 + 1e-12)
+    theta = np.arctan2(py, px)
+    half = np.arccos(1.0 / r)  # half-width of the reachable interval
+    d_tan = np.sqrt(r * r - 1.0)  # distance to either tangent point
+    b_lo, b_hi = theta - half, theta + half
+    m_lo = arc(phi, b_lo) - d_tan
+    m_hi = arc(phi, b_hi) - d_tan
+    # The point opposite the defender, if the intruder can reach it.
+    off = wrap(phi + np.pi - theta)
+    m_anti = np.where(
+        np.abs(off) <= half, np.pi - np.sqrt(np.maximum(r * r + 1 - 2 * r * np.cos(off), 0.0)), -np.inf
+    )
+    best_hi = m_hi >= m_lo
+    V = np.where(best_hi, m_hi, m_lo)
+    beta = np.where(best_hi, b_hi, b_lo)
+    anti = m_anti > V
+    V = np.where(anti, m_anti, V)
+    beta = np.where(anti, theta + off, beta)
+    return V, beta
+
+
+def pair_values(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Unchecked fast path for all pairs: phi (..., N), p (..., M, 2) -> V (..., N, M).
+
+    Same value as `solve`, with the per-intruder terms computed once and the pairwise
+    part kept to cheap arithmetic (this labels the training data).
+    """
+    px, py = p[..., None, :, 0], p[..., None, :, 1]  # (..., 1, M)
+    r2 = px * px + py * py
+    r = np.sqrt(r2)
+    half = np.arccos(1.0 / np.maximum(r, 1.0 + 1e-12))
+    d_tan = np.sqrt(np.maximum(r2 - 1.0, 0.0))
+    f = phi[..., :, None]  # (..., N, 1)
+    delta = np.arctan2(py, px) - f  # (..., N, M)
+    delta -= (2 * np.pi) * np.rint(delta / (2 * np.pi))  # now in [-pi, pi]
+    a1 = np.abs(delta + half)
+    a2 = np.abs(delta - half)
+    m = np.maximum(np.minimum(a1, 2 * np.pi - a1), np.minimum(a2, 2 * np.pi - a2)) - d_tan
+    # Opposite point reachable iff cos(angle to it) >= 1/r, i.e. d . p <= -1.
+    dp = np.cos(f) * px + np.sin(f) * py
+    m_anti = np.pi - np.sqrt(np.maximum(r2 + 1.0 + 2.0 * dp, 0.0))
+    return np.where(dp <= -1.0, np.maximum(m, m_anti), m)
+
+
+def value(defender_angle, intruder_xy) -> np.ndarray:
+    """1-vs-1 game value V (defender arrival time minus intruder arrival time)."""
+    phi, p = check_inputs(defender_angle, intruder_xy)
+    return solve(phi, p)[0]
+
+
+def best_breach(defender_angle, intruder_xy) -> np.ndarray:
+    """The intruder's optimal breaching angle against this defender."""
+    phi, p = check_inputs(defender_angle, intruder_xy)
+    return solve(phi, p)[1]
+
+
+def defender_wins(defender_angle, intruder_xy, eps: float = EPS) -> np.ndarray:
+    """True where the defender captures the intruder under optimal play: V < eps."""
+    if not (np.isfinite(eps) and eps >= 0):
+        raise ValueError(f"eps must be a finite number >= 0, got {eps}")
+    return value(defender_angle, intruder_xy) < eps
+
+
+def chase(phi: np.ndarray, beta: np.ndarray, hold_tol: float) -> np.ndarray:
+    """Defender action along the shorter arc toward beta: -1, 0 (on the spot) or +1."""
+    diff = wrap(beta - phi)
+    act = np.where(diff >= 0, 1, -1)
+    return np.where(np.abs(diff) <= hold_tol, 0, act).astype(np.int64)

@@ -1,0 +1,81 @@
+"""Play seeded games to the end with a defender policy, batched over games."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.expert import expert_actions
+from sim.game import DT, MAX_TIME, State, initial_states, step
+from sim.observe import Observation, check_fov, observe
+from sim.oneonone import EPS
+
+Policy = Callable[[Observation], np.ndarray]  # team observations -> actions (B, N)
+HOLD_TOL = 0.005
+
+
+@dataclass
+class Result:
+    captures: np.ndarray  # (G,) per game
+    breaches: np.ndarray  # (G,)
+    steps: np.ndarray  # (G,) steps until the game ended
+    initial_matching: np.ndarray  # (G,) size of the expert matching at t = 0
+    # With record=True: phi (T+1, G, N), d_alive (T+1, G, N), p (T+1, G, M, 2), i_alive (T+1, G, M)
+    traj: dict | None = None
+
+
+def expert_policy(s: State, eps: float = EPS) -> np.ndarray:
+    act, _ = expert_actions(s.phi, s.p, s.d_alive, s.i_alive, eps=eps, hold_tol=HOLD_TOL, checked=False)
+    return act
+
+
+def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
+         max_time: float = MAX_TIME, record: bool = False, eps: float = EPS) -> Result:
+    """Play the games in `state` to the end. `policy` is "expert" (full state) or a
+    team-level callable on observations. Finished games leave the batch, so cost follows
+    the games still running."""
+    check_fov(fov)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be > 0, got {dt}")
+    if isinstance(policy, str) and policy != "expert":
+        raise ValueError(f"unknown policy {policy!r}; pass 'expert' or a callable")
+    G = state.phi.shape[0]
+    steps = np.zeros(G, np.int64)
+    m0 = (expert_actions(state.phi, state.p, state.d_alive, state.i_alive, eps=eps,
+                         checked=False)[1]).sum(1)
+    traj = None
+    if record:
+        traj = {k: [getattr(state, k).copy()] for k in ("phi", "d_alive", "p", "i_alive")}
+    live = np.flatnonzero(~state.done)
+    for _ in range(int(round(max_time / dt))):
+        if live.size == 0:
+            break
+        s = state.take(live)
+        if policy == "expert":
+            act = expert_policy(s, eps)
+        else:
+            act = np.asarray(policy(observe(s.phi, s.d_alive, s.p, s.i_alive, fov)))
+        step(s, act, dt, eps)
+        for k in ("phi", "d_alive", "p", "i_alive", "captures", "breaches"):
+            getattr(state, k)[live] = getattr(s, k)
+        steps[live] += 1
+        if record:
+            for k in traj:
+                traj[k].append(getattr(state, k).copy())
+        live = live[~s.done]
+    if record:
+        traj = {k: np.stack(v) for k, v in traj.items()}
+    return Result(state.captures.copy(), state.breaches.copy(), steps, m0, traj)
+
+
+def rollout(n: int, seed: int, games: int | None = None, indices=None,
+            policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
+            max_time: float = MAX_TIME, record: bool = False, eps: float = EPS) -> Result:
+    """Play seeded n vs n games (indices 0..games-1, or `indices`) to the end."""
+    if indices is None:
+        if games is None or games < 0:
+            raise ValueError("give games >= 0 or indices")
+        indices = np.arange(games)
+    return play(initial_states(n, seed, indices), policy, fov, dt, max_time, record, eps)
