@@ -1,0 +1,83 @@
+"""Shatter the team network into per-agent TorchScript `psi.pt` and `mu.pt` (DESIGN.md section 5).
+
+    psi.forward(own f32 (K,2), intr f32 (K,M,2), intr_mask bool (K,M)) -> uint8 (K,w)
+    mu.forward(own, intr, intr_mask, msgs uint8 (K,J,w), msg_mask bool (K,J)) -> int64 (K,)
+`msgs` holds every message the agent received this step, its own included. The scripted
+files carry their own code, so loading them needs torch alone (see agentnet's loader).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+
+from trainer.model import ACTIONS, LEVELS, Config, TeamNet, intruder_features
+
+FORMAT_VERSION = 1
+
+
+class Psi(nn.Module):
+    def __init__(self, net: TeamNet):
+        super().__init__()
+        self.rho_d, self.rho_a, self.tau, self.msg_bn = net.rho_d, net.rho_a, net.tau, net.msg_bn
+        self.body_frame = net.cfg.body_frame
+        self.width = net.cfg.width
+
+    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor) -> torch.Tensor:
+        feats = self.rho_a(intruder_features(own, intr, self.body_frame))
+        rho = torch.cat([self.rho_d(own), (feats * intr_mask.unsqueeze(-1).float()).sum(-2)], -1)
+        z = self.msg_bn(self.tau(rho))
+        return torch.round(torch.sigmoid(z) * 255.0)[:, : self.width].to(torch.uint8)
+
+
+class Mu(nn.Module):
+    def __init__(self, net: TeamNet):
+        super().__init__()
+        self.rho_d, self.rho_a, self.sigma, self.nu = net.rho_d, net.rho_a, net.sigma, net.nu
+        self.body_frame = net.cfg.body_frame
+        self.width = net.cfg.width
+        self.feat = net.cfg.feat
+
+    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
+                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+        feats = self.rho_a(intruder_features(own, intr, self.body_frame))
+        rho = torch.cat([self.rho_d(own), (feats * intr_mask.unsqueeze(-1).float()).sum(-2)], -1)
+        if self.width == 0:
+            heard = torch.zeros(rho.shape[0], self.feat)
+        else:
+            vals = msgs.float() / 255.0  # LEVELS
+            heard = (self.sigma(vals) * msg_mask.unsqueeze(-1).float()).sum(-2)
+        logits = self.nu(torch.cat([rho, heard], -1))
+        return torch.argmax(logits, -1) - 1
+
+
+def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Path:
+    """Write psi.pt, mu.pt and manifest.json into `out`. `extra` lands in the manifest
+    (training command, seed, evaluation figures)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    net = copy.deepcopy(net).cpu().eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    torch.jit.script(Psi(net)).save(str(out / "psi.pt"))
+    torch.jit.script(Mu(net)).save(str(out / "mu.pt"))
+    cfg: Config = net.cfg
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "width": cfg.width,
+        "bits": 8,
+        "fov": cfg.fov,
+        "comm_dropout": cfg.comm_dropout,
+        "actions": {"index_to_action": list(ACTIONS),
+                    "meaning": {"-1": "clockwise", "0": "hold", "1": "counter-clockwise"}},
+        "message": {"levels": LEVELS + 1, "decode": "value = byte / 255",
+                    "mu_msgs": "all messages received this step, the agent's own included"},
+        "network": cfg.to_dict(),
+    }
+    manifest.update(extra or {})
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return out
