@@ -71,8 +71,10 @@ def _hungarian(cost: np.ndarray) -> np.ndarray:
             p[bi, j0] = np.where(aug, p[bi, j1], p[bi, j0])
             j0 = np.where(aug, j1, j0)
             aug &= j0 != 0
+    # Invert p over the real columns only: p[:, 0] still holds row K from the last search, and a
+    # duplicate index in a fancy assignment leaves the winning write unspecified.
     col_of_row = np.zeros((B, K1), dtype=np.intp)
-    col_of_row[np.arange(B)[:, None], p] = np.arange(K1)[None, :]
+    col_of_row[np.arange(B)[:, None], p[:, 1:]] = np.arange(1, K1)[None, :]
     return col_of_row[:, 1:] - 1
 
 
