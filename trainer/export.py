@@ -44,6 +44,10 @@ class Mu(nn.Module):
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                 msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+        return torch.argmax(self.logits(own, intr, intr_mask, msgs, msg_mask), -1) - 1
+
+    def logits(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
+               msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
         feats = self.rho_a(intruder_features(own, intr, self.body_frame))
         rho = torch.cat([self.rho_d(own), (feats * intr_mask.unsqueeze(-1).float()).sum(-2)], -1)
         if self.width == 0:
@@ -51,8 +55,7 @@ class Mu(nn.Module):
         else:
             vals = msgs.float() / 255.0  # LEVELS
             heard = (self.sigma(vals) * msg_mask.unsqueeze(-1).float()).sum(-2)
-        logits = self.nu(torch.cat([rho, heard], -1))
-        return torch.argmax(logits, -1) - 1
+        return self.nu(torch.cat([rho, heard], -1))
 
 
 def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Path:

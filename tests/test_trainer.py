@@ -1,0 +1,149 @@
+"""Trainer: invariances, message size, export round-trip, paired evaluation, model-folder errors."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from agentnet.model import ModelError, load_model
+from sim.game import initial_states
+from sim.observe import observe
+from trainer.data import label, random_states
+from trainer.evaluate import evaluate, parse_sizes, team_policy
+from trainer.export import Mu, Psi, export_model
+from trainer.model import Config, TeamNet
+from trainer.train import TrainConfig, train
+
+TINY = dict(hidden=12, feat=12, layers=2)
+
+
+def batch(fov=180, B=16, N=5, M=4, seed=0):
+    return label(*random_states(np.random.default_rng(seed), B, N, M), fov)
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.manual_seed(0)
+    return TeamNet(Config(width=3, **TINY)).eval()
+
+
+def test_psi_invariant_to_intruder_order(net):
+    b = batch()
+    own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
+    perm = torch.randperm(intr.shape[1])
+    psi = Psi(net)
+    a, c = psi(own, intr, seen), psi(own, intr[:, perm], seen[:, perm])
+    assert torch.equal(a, c) or (a.int() - c.int()).abs().max() <= 1  # rounding at a level edge
+
+
+def test_mu_invariant_to_intruders_and_messages(net):
+    b = batch()
+    own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
+    msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8)
+    mm = torch.rand(own.shape[0], 5) > 0.3
+    mu = Mu(net)
+    logits = mu.logits
+    pi, pm = torch.randperm(intr.shape[1]), torch.randperm(5)
+    ref = logits(own, intr, seen, msgs, mm)
+    assert torch.allclose(ref, logits(own, intr[:, pi], seen[:, pi], msgs, mm), atol=1e-5)
+    assert torch.allclose(ref, logits(own, intr, seen, msgs[:, pm], mm[:, pm]), atol=1e-5)
+    assert torch.equal(mu(own, intr, seen, msgs, mm), mu(own, intr[:, pi], seen[:, pi], msgs[:, pm], mm[:, pm]))
+
+
+def test_team_network_equivariant_in_agents(net):
+    b = batch()
+    perm = torch.randperm(b.own.shape[1])
+    out = net(b.own, b.intr, b.intr_mask, b.agent_mask)
+    outp = net(b.own[:, perm], b.intr[:, perm], b.intr_mask[:, perm], b.agent_mask[:, perm])
+    assert torch.allclose(out[:, perm], outp, atol=1e-5)
+
+
+@pytest.mark.parametrize("w", [0, 1, 2, 7])
+def test_messages_are_exactly_w_bytes(w, tmp_path):
+    m = load_model(export_model(TeamNet(Config(width=w, **TINY)), tmp_path))
+    b = batch()
+    msg = m.psi(b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0])
+    assert msg.dtype == torch.uint8 and msg.shape == (16, w)
+    assert m.manifest["width"] == w and m.manifest["bits"] == 8
+
+
+def test_export_round_trip_matches_team_network(tmp_path):
+    torch.manual_seed(1)
+    tn = TeamNet(Config(width=2, fov=180, **TINY)).eval()
+    m = load_model(export_model(tn, tmp_path))
+    s = initial_states(7, 3, np.arange(8))
+    s.d_alive[:, 2] = False  # an absent agent
+    obs = observe(s.phi, s.d_alive, s.p, s.i_alive, 180)
+    with torch.no_grad():
+        b = label(s.phi, s.d_alive, s.p, s.i_alive, 180)
+        team = tn(b.own, b.intr, b.intr_mask, b.agent_mask).argmax(-1) - 1  # (B, N)
+    per_agent = team_policy(m.psi, m.mu)(obs)  # each agent: own obs + the team's messages
+    alive = s.d_alive
+    assert (per_agent[alive] == team.numpy()[alive]).mean() >= 0.99
+    assert (per_agent[~alive] == 0).all()
+
+
+def test_paired_evaluation_same_games():
+    res = evaluate("expert", 360, [3], games=6, seed=11)
+    assert res[0]["ratio"] == 1.0
+    assert [g["index"] for g in res[0]["per_game"]] == list(range(6))
+    assert all(g["expert"] == g["policy"] for g in res[0]["per_game"])
+    again = evaluate("expert", 360, [3], games=6, seed=11)
+    assert again == res
+
+
+def test_parse_sizes():
+    assert parse_sizes("1-4") == [1, 2, 3, 4]
+    assert parse_sizes("9,3,6") == [3, 6, 9]
+    for bad in ("", "0-3", "a-b", "3,x"):
+        with pytest.raises(ValueError):
+            parse_sizes(bad)
+
+
+def test_model_folder_errors(tmp_path):
+    with pytest.raises(ModelError, match="does not exist"):
+        load_model(tmp_path / "nope")
+    good = export_model(TeamNet(Config(width=1, **TINY)), tmp_path / "good")
+    with pytest.raises(ModelError, match="width mismatch"):
+        load_model(good, width=2)
+    bad = tmp_path / "old"
+    shutil.copytree(good, bad)
+    man = json.loads((bad / "manifest.json").read_text())
+    man["format_version"] = 99
+    (bad / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ModelError, match="format_version"):
+        load_model(bad)
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(good, corrupt)
+    (corrupt / "psi.pt").write_bytes(b"not a torchscript file")
+    with pytest.raises(ModelError, match="psi.pt"):
+        load_model(corrupt)
+    (corrupt / "psi.pt").unlink()
+    with pytest.raises(ModelError, match="no psi.pt"):
+        load_model(corrupt)
+    junk = tmp_path / "junk"
+    shutil.copytree(good, junk)
+    (junk / "manifest.json").write_text("{not json")
+    with pytest.raises(ModelError, match="not valid JSON"):
+        load_model(junk)
+
+
+def test_tiny_training_resumes_reproducibly(tmp_path):
+    cfg = TrainConfig(iters=40, batch=16, dagger=1, dagger_games=2, ckpt_every=10, n_max=4, **TINY)
+    a = train(cfg, tmp_path / "a", show_progress=False)
+    b_dir = tmp_path / "b"
+    train(cfg, b_dir, show_progress=False, minutes=0.0)  # stops after one step, checkpointed
+    b = train(cfg, b_dir, show_progress=False)  # resumes
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(x, y), k
+    m = load_model(tmp_path / "a")
+    assert m.manifest["training"]["iters"] == 40 and m.manifest["training"]["seed"] == 0
+
+
+def test_bad_train_config(tmp_path):
+    with pytest.raises(ValueError, match="--width"):
+        train(TrainConfig(width=9), tmp_path, show_progress=False)
+    with pytest.raises(ValueError, match="--comm-dropout"):
+        train(TrainConfig(comm_dropout=1.5), tmp_path, show_progress=False)

@@ -1,0 +1,88 @@
+"""Expert-labelled states, generated on the fly (no data files).
+
+A batch holds B states of one size (N defenders, M intruders), so nothing is padded and the
+cost of a batch follows its size. Sizes are drawn with a bias toward large, contested teams;
+states come from random placements or from the policy's own closed-loop games (DAgger).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from sim.expert import expert_actions
+from sim.observe import observe
+
+HOLD_TOL = 0.005
+
+
+@dataclass
+class Batch:
+    own: torch.Tensor  # (B, N, 2)
+    intr: torch.Tensor  # (B, N, M, 2)
+    intr_mask: torch.Tensor  # (B, N, M)
+    agent_mask: torch.Tensor  # (B, N)
+    label: torch.Tensor  # (B, N) action index 0..2
+    employed: torch.Tensor  # (B, N) expert uses this defender (others: don't care)
+
+
+def size_weights(n_max: int, bias: float) -> np.ndarray:
+    """P(size = k) for k = 1..n_max: a mix of uniform and proportional to k**bias."""
+    k = np.arange(1, n_max + 1, dtype=float)
+    w = k**bias
+    return 0.5 / n_max + 0.5 * w / w.sum()
+
+
+def random_states(rng: np.random.Generator, B: int, N: int, M: int):
+    """Random placements: defenders uniform; intruders uniform in angle, radius in (1.02, 3]
+    with extra density near the perimeter, where the decisions are made."""
+    phi = rng.uniform(0, 2 * np.pi, (B, N))
+    theta = rng.uniform(0, 2 * np.pi, (B, M))
+    r = 1.02 + 1.98 * rng.random((B, M)) ** 1.5
+    p = np.stack([r * np.cos(theta), r * np.sin(theta)], -1)
+    return phi, np.ones((B, N), bool), p, np.ones((B, M), bool)
+
+
+def label(phi, d_alive, p, i_alive, fov: int) -> Batch:
+    """Observations and expert labels for raw states (numpy) -> torch Batch."""
+    act, employed = expert_actions(phi, p, d_alive, i_alive, hold_tol=HOLD_TOL, checked=False)
+    obs = observe(phi, d_alive, p, i_alive, fov)
+    f = torch.from_numpy
+    return Batch(
+        f(obs.own.astype(np.float32)), f(np.ascontiguousarray(obs.intr, dtype=np.float32)),
+        f(obs.intr_mask), f(obs.agent_mask), f(act + 1), f(employed & d_alive),
+    )
+
+
+class Pool:
+    """On-policy states from closed-loop games, grouped by game size n (DAgger)."""
+
+    def __init__(self, cap_per_size: int = 60_000):
+        self.cap = cap_per_size
+        self.by_n: dict[int, list[np.ndarray]] = {}
+
+    def add(self, phi, d_alive, p, i_alive) -> None:
+        n = phi.shape[1]
+        new = [phi, d_alive, p, i_alive]
+        if n in self.by_n:
+            new = [np.concatenate([a, b])[-self.cap:] for a, b in zip(self.by_n[n], new, strict=True)]
+        self.by_n[n] = new
+
+    def __len__(self) -> int:
+        return sum(v[0].shape[0] for v in self.by_n.values())
+
+    def sample(self, rng: np.random.Generator, B: int, weights: dict[int, float]):
+        sizes = sorted(self.by_n)
+        w = np.array([weights.get(n, 0.0) for n in sizes])
+        n = sizes[rng.choice(len(sizes), p=w / w.sum())]
+        arrs = self.by_n[n]
+        idx = rng.integers(0, arrs[0].shape[0], B)
+        return [a[idx] for a in arrs]
+
+    def state_dict(self) -> dict:
+        return {n: v for n, v in self.by_n.items()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.by_n = {int(n): v for n, v in d.items()}

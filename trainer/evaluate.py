@@ -1,0 +1,88 @@
+"""Closed-loop evaluation: policy and expert on the same seeded games (paired).
+
+A learned policy runs its exported psi/mu per agent, batched over every agent of every game:
+psi on each agent's own observation, then mu on that observation and the messages it heard
+(its own always; a teammate's unless the link dropped it). This is what the daemons run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from sim.baselines import engineered, greedy
+from sim.observe import Observation
+from sim.rollout import rollout
+
+BASELINES = ("expert", "greedy", "engineered")
+
+
+def parse_sizes(text: str) -> list[int]:
+    """'1-15' or '3,6,9,15' -> sorted sizes; clear error otherwise."""
+    try:
+        if "-" in text and "," not in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            sizes = list(range(lo, hi + 1))
+        else:
+            sizes = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--sizes must be a range like 1-15 or a list like 3,6,9; got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"--sizes must name team sizes >= 1; got {text!r}")
+    return sorted(set(sizes))
+
+
+def team_policy(psi: Callable, mu: Callable, drop: float = 0.0, seed: int = 0) -> Callable:
+    """Team-level callable over Observation running psi/mu per agent, batched.
+    `drop` loses each received teammate message independently (per receiver)."""
+    rng = np.random.default_rng(seed)
+
+    @torch.no_grad()
+    def policy(obs: Observation) -> np.ndarray:
+        B, N, M, _ = obs.intr.shape
+        K = B * N
+        own = torch.from_numpy(obs.own.astype(np.float32)).reshape(K, 2)
+        intr = torch.from_numpy(np.ascontiguousarray(obs.intr, dtype=np.float32)).reshape(K, M, 2)
+        seen = torch.from_numpy(obs.intr_mask).reshape(K, M)
+        msg = psi(own, intr, seen)  # (K, w) uint8
+        w = msg.shape[-1]
+        team = msg.reshape(B, 1, N, w).expand(B, N, N, w).reshape(K, N, w)
+        heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N)).copy()  # (B, recv, send)
+        if drop > 0:
+            heard &= np.eye(N, dtype=bool)[None] | (rng.random((B, N, N)) >= drop)
+        act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(heard).reshape(K, N))
+        return np.where(obs.agent_mask, act.numpy().reshape(B, N), 0)
+
+    return policy
+
+
+def baseline_policy(name: str, drop: float = 0.0, seed: int = 0):
+    if name == "expert":
+        return "expert"
+    if name == "greedy":
+        return greedy
+    if name == "engineered":
+        rng = np.random.default_rng(seed)
+        return lambda obs: engineered(obs, drop=drop, rng=rng)
+    raise ValueError(f"unknown policy {name!r}; use a model folder or one of {', '.join(BASELINES)}")
+
+
+def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None) -> list[dict]:
+    """Per size: the policy's and the expert's captures on the same games."""
+    out = []
+    for n in sizes:
+        idx = np.arange(games)
+        pol = rollout(n, seed, indices=idx, policy=policy, fov=fov).captures
+        exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
+        e, p = float(exp.mean()), float(pol.mean())
+        out.append({
+            "n": n, "games": games, "expert_captures": e, "policy_captures": p,
+            "ratio": p / e if e > 0 else (1.0 if p == 0 else float("inf")),
+            "per_game": [{"index": int(i), "expert": int(a), "policy": int(b)}
+                         for i, a, b in zip(idx, exp, pol, strict=True)],
+        })
+        if progress is not None:
+            progress(n, out[-1])
+    return out

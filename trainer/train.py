@@ -1,0 +1,186 @@
+"""Fit the team network to the expert (supervised), with optional DAgger rounds.
+
+Every step draws one team size (N defenders, M intruders, biased toward large teams) and a
+batch of states of that size: random placements, or (after the first DAgger round) states
+visited by the policy's own closed-loop games, all labelled by the expert. The loss is cross
+entropy on the defenders the expert employs; the rest are "don't care".
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from sim.game import initial_states
+from sim.rollout import play
+from trainer.data import Pool, label, random_states, size_weights
+from trainer.evaluate import team_policy
+from trainer.export import Mu, Psi, export_model
+from trainer.model import Config, TeamNet, param_count
+
+
+@dataclass
+class TrainConfig:
+    fov: int = 360
+    width: int = 1
+    comm_dropout: float = 0.0
+    dagger: int = 4  # DAgger rounds, spread evenly over the run
+    dagger_games: int = 24  # games per team size per round
+    pool_frac: float = 0.5  # share of batches drawn from on-policy states once there are some
+    iters: int = 12_000
+    batch: int = 256  # states per step (each with N agents)
+    lr: float = 1e-3
+    seed: int = 0
+    hidden: int = 128
+    layers: int = 3
+    feat: int = 128
+    body_frame: bool = True
+    msg_norm: bool = False
+    msg_l1: float = 0.0
+    msg_l2: float = 0.0
+    n_max: int = 9  # largest team size in training (defenders and intruders)
+    size_bias: float = 1.5  # sizes drawn ~ k**size_bias (half the mass), uniform otherwise
+    ckpt_every: int = 500
+
+    def model_config(self) -> Config:
+        return Config(width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers, feat=self.feat,
+                      body_frame=self.body_frame, msg_norm=self.msg_norm, comm_dropout=self.comm_dropout)
+
+
+def check(cfg: TrainConfig) -> None:
+    problems = []
+    if cfg.fov not in (360, 180):
+        problems.append(f"--fov must be 360 or 180, got {cfg.fov}")
+    if not 0 <= cfg.width <= 7:
+        problems.append(f"--width must be 0..7, got {cfg.width}")
+    if not 0 <= cfg.comm_dropout < 1:
+        problems.append(f"--comm-dropout must be in [0, 1), got {cfg.comm_dropout}")
+    for name in ("dagger", "dagger_games", "iters", "batch", "hidden", "layers", "feat", "n_max", "ckpt_every"):
+        v = getattr(cfg, name)
+        if v < (0 if name == "dagger" else 1):
+            problems.append(f"--{name.replace('_', '-')} must be >= {0 if name == 'dagger' else 1}, got {v}")
+    if not cfg.lr > 0:
+        problems.append(f"--lr must be > 0, got {cfg.lr}")
+    if problems:
+        raise ValueError("; ".join(problems))
+
+
+def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
+    """Play closed-loop games with the current policy and keep every 4th visited state."""
+    net.eval()
+    policy = team_policy(Psi(net), Mu(net), drop=cfg.comm_dropout, seed=cfg.seed * 7919 + rnd)
+    added = 0
+    for n in range(1, cfg.n_max + 1):
+        games = max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max)))
+        s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, np.arange(games))
+        tr = play(s0, policy, fov=cfg.fov, record=True).traj
+        live = tr["i_alive"].any(-1) & tr["d_alive"].any(-1)  # (T+1, G)
+        t, g = np.nonzero(live[::4])
+        t *= 4
+        pool.add(tr["phi"][t, g], tr["d_alive"][t, g], tr["p"][t, g], tr["i_alive"][t, g])
+        added += len(t)
+    net.train()
+    return added
+
+
+def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | None = None,
+          command: str | None = None, show_progress: bool = True) -> TeamNet:
+    """Train, checkpointing to out/ckpt.pt (resumed if present), then export to `out`."""
+    check(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    net = TeamNet(cfg.model_config())
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iters, eta_min=cfg.lr * 0.05)
+    pool = Pool()
+    start, elapsed = 0, 0.0
+    ckpt = out / "ckpt.pt"
+    if resume and ckpt.exists():
+        st = torch.load(ckpt, weights_only=False)
+        if st["cfg"] != asdict(cfg):
+            raise ValueError(f"{ckpt} was made with a different configuration; use a new --out or --no-resume")
+        net.load_state_dict(st["net"])
+        opt.load_state_dict(st["opt"])
+        sched.load_state_dict(st["sched"])
+        pool.load_state_dict(st["pool"])
+        rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(st["torch_rng"])
+        start, elapsed = st["it"], st["elapsed"]
+    weights = size_weights(cfg.n_max, cfg.size_bias)
+    dagger_at = {int(cfg.iters * (k + 1) / (cfg.dagger + 1)): k for k in range(cfg.dagger)}
+    log = open(out / "log.jsonl", "a")
+    t0 = time.perf_counter() - elapsed
+    ema_loss, ema_acc = None, None
+
+    def save(it: int) -> None:
+        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                    "pool": pool.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                    "it": it, "elapsed": time.perf_counter() - t0, "cfg": asdict(cfg)}, ckpt.with_suffix(".tmp"))
+        ckpt.with_suffix(".tmp").replace(ckpt)
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+                    disable=not show_progress)
+    net.train()
+    with prog:
+        task = prog.add_task("train", total=cfg.iters, completed=start, info="")
+        for it in range(start, cfg.iters):
+            if it in dagger_at:
+                added = collect(net, cfg, dagger_at[it], pool, weights)
+                log.write(json.dumps({"it": it, "dagger_round": dagger_at[it], "added": added,
+                                      "pool": len(pool)}) + "\n")
+            if len(pool) and rng.random() < cfg.pool_frac:
+                states = pool.sample(rng, cfg.batch, {n: weights[n - 1] for n in range(1, cfg.n_max + 1)})
+            else:
+                N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
+                states = random_states(rng, cfg.batch, N, M)
+            b = label(*states, cfg.fov)
+            logits = net(b.own, b.intr, b.intr_mask, b.agent_mask, cfg.comm_dropout)
+            m = b.employed
+            if not m.any():
+                continue
+            loss = F.cross_entropy(logits[m], b.label[m])
+            if cfg.msg_l1 or cfg.msg_l2:
+                msg = net.encode(net.perceive(b.own, b.intr, b.intr_mask))
+                loss = loss + cfg.msg_l1 * msg.abs().mean() + cfg.msg_l2 * (msg**2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            acc = (logits[m].argmax(-1) == b.label[m]).float().mean().item()
+            ema_loss = loss.item() if ema_loss is None else 0.98 * ema_loss + 0.02 * loss.item()
+            ema_acc = acc if ema_acc is None else 0.98 * ema_acc + 0.02 * acc
+            prog.update(task, advance=1, info=f"loss {ema_loss:.3f} acc {ema_acc:.3f}")
+            if (it + 1) % 100 == 0:
+                log.write(json.dumps({"it": it + 1, "loss": ema_loss, "acc": ema_acc,
+                                      "wall_s": time.perf_counter() - t0}) + "\n")
+                log.flush()
+            if (it + 1) % cfg.ckpt_every == 0:
+                save(it + 1)
+            if minutes is not None and time.perf_counter() - t0 > minutes * 60:
+                save(it + 1)
+                log.close()
+                print(f"stopped at {it + 1}/{cfg.iters} after {minutes} min; rerun the same command to resume")
+                return net
+    save(cfg.iters)
+    log.close()
+    net.eval()
+    extra = {
+        "training": {"command": command or shlex.join(sys.argv), "seed": cfg.seed, "iters": cfg.iters,
+                     "wall_s": round(time.perf_counter() - t0, 1), "params": param_count(net),
+                     "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
+    }
+    export_model(net, out, extra)
+    return net
