@@ -20,6 +20,8 @@ from sim.oneonone import EPS, chase, pair_values, solve
 def _hungarian(cost: np.ndarray) -> np.ndarray:
     """Min-cost perfect assignment of square matrices. cost (B, K, K) -> col of each row (B, K)."""
     B, K, _ = cost.shape
+    if K == 0:
+        return np.zeros((B, 0), dtype=np.intp)
     K1 = K + 1
     a = np.zeros((B, K1, K1))
     a[:, 1:, 1:] = cost  # 1-based rows/cols; column 0 is the virtual start
@@ -28,16 +30,33 @@ def _hungarian(cost: np.ndarray) -> np.ndarray:
     p = np.zeros((B, K1), dtype=np.intp)  # p[:, j] = row matched to column j (0: none)
     way = np.zeros((B, K1), dtype=np.intp)  # predecessor column on the shortest path
     j_end = np.zeros(B, dtype=np.intp)  # the free column each search ends at
+    # Column reduction (Jonker-Volgenant init): v_j = min_i c_ij keeps every reduced cost >= 0,
+    # and each column's argmin row, if still free, is matched at reduced cost 0. Potentials
+    # stay feasible and tight, so the result is still an optimum; only rows left free need
+    # a shortest-path search (in the expert's cost most rows are matched here).
+    v[:, 1:] = cost.min(1)
+    arg = cost.argmin(1) + 1  # (B, K): 1-based row of each column's minimum
+    bi = np.arange(B)
+    taken = np.zeros((B, K1), dtype=bool)  # rows matched so far
+    for j in range(1, K1):
+        r = arg[:, j - 1]
+        ok = ~taken[bi, r]
+        p[ok, j] = r[ok]
+        taken[bi[ok], r[ok]] = True
     for i in range(1, K1):
-        p[:, 0] = i
-        # Dijkstra from row i, on the states whose search still runs. That set shrinks
-        # fast, so it is compacted as states finish (gathers beat masked no-ops).
-        ids = np.arange(B)
-        wu, wv, wp, wway = u, v, p, way
-        j0 = np.zeros(B, dtype=np.intp)
-        minv = np.full((B, K1), np.inf)
-        used = np.zeros((B, K1), dtype=bool)  # columns in the tree
-        rused = np.zeros((B, K1), dtype=bool)  # rows in the tree
+        # Dijkstra from row i, on the states where row i is free and whose search still
+        # runs. That set shrinks fast, so it is compacted as states finish (gathers beat
+        # masked no-ops).
+        ids = np.flatnonzero(~taken[:, i])
+        if ids.size == 0:
+            continue
+        p[ids, 0] = i
+        wu, wv, wp, wway = u[ids], v[ids], p[ids], way[ids]
+        j0 = np.zeros(len(ids), dtype=np.intp)
+        minv = np.full((len(ids), K1), np.inf)
+        used = np.zeros((len(ids), K1), dtype=bool)  # columns in the tree
+        rused = np.zeros((len(ids), K1), dtype=bool)  # rows in the tree
+        start = ids
         while True:
             bi = np.arange(len(ids))
             used[bi, j0] = True
@@ -63,15 +82,17 @@ def _hungarian(cost: np.ndarray) -> np.ndarray:
                 ids, j0, minv, used, rused = ids[k], j0[k], minv[k], used[k], rused[k]
                 wu, wv, wp, wway = wu[k], wv[k], wp[k], wway[k]
         # Augment along the alternating path back to column 0.
-        bi = np.arange(B)
-        j0 = j_end.copy()
-        aug = np.ones(B, dtype=bool)
+        sb = np.arange(len(start))
+        j0 = j_end[start]
+        sp, sway = p[start], way[start]
+        aug = np.ones(len(start), dtype=bool)
         while aug.any():
-            j1 = way[bi, j0]
-            p[bi, j0] = np.where(aug, p[bi, j1], p[bi, j0])
+            j1 = sway[sb, j0]
+            sp[sb, j0] = np.where(aug, sp[sb, j1], sp[sb, j0])
             j0 = np.where(aug, j1, j0)
             aug &= j0 != 0
-    # Invert p over the real columns only: p[:, 0] still holds row K from the last search, and a
+        p[start] = sp
+    # Invert p over the real columns only: p[:, 0] still holds the last searched row, and a
     # duplicate index in a fancy assignment leaves the winning write unspecified.
     col_of_row = np.zeros((B, K1), dtype=np.intp)
     col_of_row[np.arange(B)[:, None], p[:, 1:]] = np.arange(1, K1)[None, :]
