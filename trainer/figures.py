@@ -1,0 +1,225 @@
+"""The paper's figures, drawn from real `trainer eval` results and exported models.
+
+Results are the JSON files `trainer eval --json` writes; each figure picks the files it needs
+by their fields (model, fov, width, drop), so the folder can hold any mix of runs.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from sim.expert import expert_actions  # noqa: E402
+from sim.observe import visible  # noqa: E402
+
+
+def load_results(folder: Path) -> list[dict]:
+    out = []
+    for f in sorted(Path(folder).glob("*.json")):
+        try:
+            r = json.loads(f.read_text())
+        except json.JSONDecodeError:
+            continue
+        if isinstance(r, dict) and "results" in r:
+            r["_file"] = f.name
+            out.append(r)
+    return out
+
+
+def _label(r: dict) -> str:
+    m = str(r["model"]).rstrip("/").split("/")[-1]
+    return m if m in ("expert", "greedy", "engineered") else f"learned {m}"
+
+
+def mean_ratio(r: dict, max_n: int = 9) -> float:
+    rows = [x for x in r["results"] if x["n"] <= max_n]
+    e = sum(x["expert_captures"] for x in rows)
+    return sum(x["policy_captures"] for x in rows) / e if e else float("nan")
+
+
+def plot_sizes(results: list[dict], path: Path) -> Path:
+    """Average captures in n vs n games, every policy beside the expert."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    expert_drawn = False
+    for r in results:
+        ns = [x["n"] for x in r["results"]]
+        if not expert_drawn:
+            ax.plot(ns, [x["expert_captures"] for x in r["results"]], "k-", lw=2, label="expert")
+            expert_drawn = True
+        if r["model"] != "expert":
+            ax.plot(ns, [x["policy_captures"] for x in r["results"]], "o-", ms=3,
+                    label=f"{_label(r)} ({r['fov']} deg)")
+    ax.plot([], [])
+    ax.set_xlabel("team size n (n vs n)")
+    ax.set_ylabel("mean captures")
+    ax.axvline(9.5, color="grey", ls=":", lw=1)
+    ax.text(9.6, ax.get_ylim()[0] + 0.3, "beyond training sizes", color="grey", fontsize=8)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_widths(results: list[dict], path: Path) -> Path:
+    """Capture ratio (n <= 9) against message width, one line per field of view."""
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for fov in (360, 180):
+        pts = sorted((r["width"], mean_ratio(r)) for r in results if r["fov"] == fov and r["width"] is not None)
+        if pts:
+            ax.plot(*zip(*pts, strict=True), "o-", label=f"{fov} deg")
+    ax.axhline(1.0, color="k", lw=1, label="expert")
+    ax.set_xlabel("message width w (8-bit values)")
+    ax.set_ylabel("captures / expert (n = 1..9)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_drop(results: list[dict], path: Path) -> Path:
+    """Capture ratio (n <= 9) against message drop rate, one line per model."""
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    by_model: dict[str, list] = {}
+    for r in results:
+        by_model.setdefault(_label(r) + (f" (trained p={r['comm_dropout']})" if r.get("comm_dropout") else ""),
+                            []).append((r["drop"], mean_ratio(r)))
+    for name, pts in sorted(by_model.items()):
+        ax.plot(*zip(*sorted(pts), strict=True), "o-", label=name)
+    ax.set_xlabel("message drop probability")
+    ax.set_ylabel("captures / expert (n = 1..9)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def _grid(res: int = 121, extent: float = 3.0):
+    xs = np.linspace(-extent, extent, res)
+    X, Y = np.meshgrid(xs, xs)
+    pts = np.stack([X.ravel(), Y.ravel()], -1)
+    return X, Y, pts, np.hypot(pts[:, 0], pts[:, 1]) > 1.05
+
+
+def message_maps(model, path: Path, seed: int = 0) -> Path:
+    """One defender's first message value in a 7 vs 3 game: left, as one intruder roams the
+    field; right, as the defender's own position moves round the circle."""
+    rng = np.random.default_rng(seed)
+    phi = np.sort(rng.uniform(0, 2 * np.pi, 7))
+    th = rng.uniform(0, 2 * np.pi, 3)
+    intr = np.stack([2.2 * np.cos(th), 2.2 * np.sin(th)], -1)
+    own = np.array([np.cos(phi[0]), np.sin(phi[0])])
+    X, Y, pts, ok = _grid()
+    fov = model.fov
+    P = np.concatenate([np.broadcast_to(intr[1:], (len(pts), 2, 2)), pts[:, None]], 1)  # roaming one last
+    seen = visible(np.broadcast_to(own, (len(pts), 1, 2)), P, fov)[:, 0]
+    with torch.no_grad():
+        m = model.psi(torch.tensor(np.broadcast_to(own, (len(pts), 2)), dtype=torch.float32),
+                      torch.tensor(P, dtype=torch.float32), torch.tensor(seen))[:, 0].float().numpy()
+    m = np.where(ok, m, np.nan)
+    grey = np.where(ok & ~seen[:, -1], 1.0, np.nan)
+    angs = np.linspace(0, 2 * np.pi, 361)
+    owns = np.stack([np.cos(angs), np.sin(angs)], -1)
+    P2 = np.broadcast_to(intr, (len(angs), 3, 2))
+    seen2 = visible(owns[:, None], P2, fov)[:, 0]
+    with torch.no_grad():
+        m2 = model.psi(torch.tensor(owns, dtype=torch.float32), torch.tensor(P2, dtype=torch.float32),
+                       torch.tensor(seen2))[:, 0].float().numpy()
+    fig, axs = plt.subplots(1, 2, figsize=(9, 4))
+    im = axs[0].pcolormesh(X, Y, m.reshape(X.shape), cmap="viridis", vmin=0, vmax=255, shading="auto")
+    axs[0].pcolormesh(X, Y, grey.reshape(X.shape), cmap="Greys", vmin=0, vmax=2, shading="auto", alpha=0.6)
+    axs[0].add_patch(plt.Circle((0, 0), 1, fill=False))
+    axs[0].plot(np.cos(phi), np.sin(phi), "bs", ms=5)
+    axs[0].plot(*own, "ms", ms=8)
+    axs[0].plot(intr[1:, 0], intr[1:, 1], "r^")
+    axs[0].set_title("message vs roaming intruder (grey: unseen)", fontsize=9)
+    axs[0].set_aspect("equal")
+    fig.colorbar(im, ax=axs[0], fraction=0.046)
+    sc = axs[1].scatter(owns[:, 0], owns[:, 1], c=m2, cmap="viridis", vmin=0, vmax=255, s=12)
+    axs[1].plot(intr[:, 0], intr[:, 1], "r^")
+    axs[1].set_xlim(-3, 3)
+    axs[1].set_ylim(-3, 3)
+    axs[1].set_aspect("equal")
+    axs[1].set_title("message vs the defender's own position", fontsize=9)
+    fig.colorbar(sc, ax=axs[1], fraction=0.046)
+    fig.suptitle(f"{model.path.name}: first message byte, 7 vs 3", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def action_regions(model, path: Path, seed: int = 3) -> Path:
+    """One defender's action as one intruder roams, in a 4 vs 4 game: expert vs learned."""
+    rng = np.random.default_rng(seed)
+    phi = np.sort(rng.uniform(0, 2 * np.pi, 4))
+    th = rng.uniform(0, 2 * np.pi, 3)
+    intr = np.stack([2.0 * np.cos(th), 2.0 * np.sin(th)], -1)
+    X, Y, pts, ok = _grid(101)
+    G = len(pts)
+    P = np.concatenate([np.broadcast_to(intr, (G, 3, 2)), np.where(ok[:, None], pts, 2.0)[:, None]], 1)
+    Phi = np.broadcast_to(phi, (G, 4))
+    act, emp = expert_actions(Phi, P)
+    from sim.observe import observe
+    from trainer.evaluate import team_policy
+
+    obs = observe(Phi, np.ones((G, 4), bool), P, np.ones((G, 4), bool), model.fov)
+    learned = team_policy(model.psi, model.mu)(obs)
+    d = 0
+    ex = np.where(emp[:, d], act[:, d], np.nan)
+    le = learned[:, d].astype(float)
+    fig, axs = plt.subplots(1, 2, figsize=(9, 4.3))
+    for ax, a, title in ((axs[0], ex, "expert (grey: not employed)"), (axs[1], le, f"learned {model.path.name}")):
+        img = np.where(ok, a, np.nan).reshape(X.shape)
+        ax.pcolormesh(X, Y, np.where(ok.reshape(X.shape) & np.isnan(img), 0.5, np.nan), cmap="Greys",
+                      vmin=0, vmax=1, shading="auto")
+        ax.pcolormesh(X, Y, img, cmap="Greens", vmin=-2, vmax=1.2, shading="auto")
+        ax.add_patch(plt.Circle((0, 0), 1, fill=False))
+        ax.plot(np.cos(phi), np.sin(phi), "bs")
+        ax.plot(np.cos(phi[d]), np.sin(phi[d]), "ms", ms=9)
+        ax.plot(intr[:, 0], intr[:, 1], "r^")
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=9)
+    fig.suptitle("defender (magenta) action vs the roaming intruder: dark = counter-clockwise, "
+                 "light = clockwise, mid = hold", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
+    from agentnet.model import load_model
+
+    out.mkdir(parents=True, exist_ok=True)
+    res = load_results(results_dir)
+    if not res:
+        raise FileNotFoundError(f"no eval results in {results_dir}; run `trainer eval ... --json {results_dir}/X.json`")
+    made = []
+    sizes = [r for r in res if r["_file"].startswith("sizes_")]
+    if sizes:
+        made.append(plot_sizes(sorted(sizes, key=lambda r: r["model"] != "expert"), out / "captures_vs_size.png"))
+    widths = [r for r in res if r["_file"].startswith("width_")]
+    if widths:
+        made.append(plot_widths(widths, out / "captures_vs_width.png"))
+    drops = [r for r in res if r["_file"].startswith("drop_")]
+    if drops:
+        made.append(plot_drop(drops, out / "captures_vs_drop.png"))
+    for name in ("fov360-w1", "fov180-w2"):
+        if (models_dir / name).is_dir():
+            m = load_model(models_dir / name)
+            made.append(message_maps(m, out / f"messages_{name}.png"))
+            made.append(action_regions(m, out / f"actions_{name}.png"))
+    return made
