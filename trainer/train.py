@@ -49,6 +49,8 @@ class TrainConfig:
     n_max: int = 9  # largest team size in training (defenders and intruders)
     size_bias: float = 1.5  # sizes drawn ~ k**size_bias (half the mass), uniform otherwise
     ckpt_every: int = 500
+    probe_every: int = 0  # if > 0: closed-loop probe (paired with the expert) every this many steps
+    probe_games: int = 60
 
     def model_config(self) -> Config:
         return Config(width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers, feat=self.feat,
@@ -89,6 +91,20 @@ def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.nd
         added += len(t)
     net.train()
     return added
+
+
+PROBE_SEED = 777  # probe games: neither the training seeds nor the evaluation seed
+PROBE_SIZES = (3, 6, 9, 15)
+
+
+def probe(net: TeamNet, cfg: TrainConfig) -> dict[int, float]:
+    """Quick paired closed-loop check: policy/expert capture ratio at a few sizes."""
+    from trainer.evaluate import evaluate
+
+    net.eval()
+    res = evaluate(team_policy(Psi(net), Mu(net)), cfg.fov, list(PROBE_SIZES), cfg.probe_games, PROBE_SEED)
+    net.train()
+    return {r["n"]: round(r["ratio"], 4) for r in res}
 
 
 def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | None = None,
@@ -166,6 +182,10 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             if (it + 1) % 100 == 0:
                 log.write(json.dumps({"it": it + 1, "loss": ema_loss, "acc": ema_acc,
                                       "wall_s": time.perf_counter() - t0}) + "\n")
+                log.flush()
+            if cfg.probe_every and (it + 1) % cfg.probe_every == 0:
+                log.write(json.dumps({"it": it + 1, "wall_s": time.perf_counter() - t0,
+                                      "probe": probe(net, cfg)}) + "\n")
                 log.flush()
             if (it + 1) % cfg.ckpt_every == 0:
                 save(it + 1)
