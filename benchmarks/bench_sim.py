@@ -2,7 +2,7 @@
 
 (a) expert labels per second on random 9 vs 9 states: the batched sim.expert.expert_actions
     (chunks of --chunk states) next to a straightforward per-state loop (sim.oneonone.solve,
-    the cost -(C + eps - V) on win edges, scipy.optimize.linear_sum_assignment, chase), in the
+    the cost -(C + eps - V) on win edges, scipy.optimize.linear_sum_assignment, heading + chase), in the
     same run, with the median over --repeats;
 (b) game steps per second of batched 9 vs 9 expert games (sim.rollout.rollout).
 
@@ -23,7 +23,7 @@ import scipy
 from scipy.optimize import linear_sum_assignment
 
 from sim.expert import expert_actions
-from sim.oneonone import EPS, chase, solve
+from sim.oneonone import EPS, chase, heading, solve
 from sim.rollout import HOLD_TOL, rollout
 
 
@@ -47,14 +47,14 @@ def loop_labels(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
     K = max(phi.shape[1], p.shape[1])
     for b in range(len(phi)):
         f = phi[b]
-        V, beta = solve(f[:, None], p[b][None, :, :])  # (N, M)
+        V, _ = solve(f[:, None], p[b][None, :, :])  # (N, M)
         win = V < EPS
         margin = np.where(win, EPS - V, 0.0)
         big = 1.0 + K * margin.max()
         rows, cols = linear_sum_assignment(np.where(win, -(big + margin), 0.0))
         ok = win[rows, cols]
         rows, cols = rows[ok], cols[ok]
-        out[b, rows] = chase(f[rows], beta[rows, cols], HOLD_TOL)
+        out[b, rows] = chase(f[rows], heading(f[rows], p[b][cols]), HOLD_TOL)
     return out
 
 

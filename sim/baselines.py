@@ -10,7 +10,7 @@ import numpy as np
 
 from sim.expert import expert_actions
 from sim.observe import Observation
-from sim.oneonone import EPS, chase, solve
+from sim.oneonone import EPS, chase, heading, solve
 
 HOLD_TOL = 0.005
 
@@ -19,11 +19,12 @@ def greedy(obs: Observation, eps: float = EPS) -> np.ndarray:
     """No communication: chase the closest seen intruder this defender can beat; else hold."""
     phi = np.arctan2(obs.own[..., 1], obs.own[..., 0])  # (B, N)
     p = np.where(obs.intr_mask[..., None], obs.intr, 2.0)  # (B, N, M, 2)
-    V, beta = solve(phi[..., None], p)  # (B, N, M)
+    V, _ = solve(phi[..., None], p)  # (B, N, M)
     win = obs.intr_mask & (V < eps)
     d = np.linalg.norm(p - obs.own[..., None, :], axis=-1)
     j = np.where(win, d, np.inf).argmin(-1)
-    act = chase(phi, np.take_along_axis(beta, j[..., None], -1)[..., 0], HOLD_TOL)
+    pj = np.take_along_axis(p, j[..., None, None], -2)[..., 0, :]  # (B, N, 2)
+    act = chase(phi, heading(phi, pj), HOLD_TOL)
     return np.where(win.any(-1) & obs.agent_mask, act, 0)
 
 

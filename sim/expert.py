@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.oneonone import EPS, chase, pair_values, solve
+from sim.oneonone import EPS, chase, heading, pair_values
 
 
 def _hungarian(cost: np.ndarray) -> np.ndarray:
@@ -170,7 +170,8 @@ def expert_actions(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Expert actions (..., N) in {-1, 0, +1} and the employed mask (..., N).
 
-    Employed defenders chase their intruder's best breaching point; the others hold
+    Employed defenders play the 1-vs-1 strategy against their intruder (sim.oneonone.heading:
+    its best breaching point, or its angle when that point is opposite); the others hold
     (their label is "don't care"). `hold_tol` is the arc below which a defender stays put.
     """
     if checked:
@@ -181,6 +182,5 @@ def expert_actions(
     j = _assign(V, win, eps)
     employed = j >= 0
     pj = np.take_along_axis(p, np.maximum(j, 0)[..., None], axis=-2)  # (..., N, 2)
-    _, target = solve(phi, pj)
-    act = np.where(employed, chase(phi, target, hold_tol), 0)
+    act = np.where(employed, chase(phi, heading(phi, pj), hold_tol), 0)
     return act, employed

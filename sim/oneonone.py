@@ -52,6 +52,24 @@ def check_inputs(defender_angle, intruder_xy) -> tuple[np.ndarray, np.ndarray]:
 
 def solve(phi: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unchecked core: (V, beta_star), the value and the intruder's best breaching point."""
+    V, beta, _, _ = _solve(phi, p)
+    return V, beta
+
+
+def heading(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Unchecked: the perimeter angle the defender runs toward, along the shorter arc.
+
+    That is the intruder's best breaching point, except when it is the point opposite the
+    defender: both arcs are then pi long and the sign of wrap(beta - phi) is rounding noise
+    that flips from step to step. There V = pi - |p + d| and dV/dphi = r sin(phi - theta) / |p + d|,
+    so V falls fastest when the defender moves toward the intruder's own angle theta.
+    """
+    _, beta, anti, theta = _solve(phi, p)
+    return np.where(anti, theta, beta)
+
+
+def _solve(phi, p):
+    """(V, beta_star, antipode is optimal, theta)."""
     px, py = p[..., 0], p[..., 1]
     r = np.maximum(np.hypot(px, py), 1.0 + 1e-12)
     theta = np.arctan2(py, px)
@@ -71,7 +89,7 @@ def solve(phi: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     anti = m_anti > V
     V = np.where(anti, m_anti, V)
     beta = np.where(anti, theta + off, beta)
-    return V, beta
+    return V, beta, anti, theta
 
 
 def pair_values(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -117,7 +135,8 @@ def defender_wins(defender_angle, intruder_xy, eps: float = EPS) -> np.ndarray:
 
 
 def chase(phi: np.ndarray, beta: np.ndarray, hold_tol: float) -> np.ndarray:
-    """Defender action along the shorter arc toward beta: -1, 0 (on the spot) or +1."""
+    """Defender action along the shorter arc toward beta: -1, 0 (on the spot) or +1.
+    Pass beta = heading(phi, p) to play the 1-vs-1 strategy."""
     diff = wrap(beta - phi)
     act = np.where(diff >= 0, 1, -1)
     return np.where(np.abs(diff) <= hold_tol, 0, act).astype(np.int64)

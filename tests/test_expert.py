@@ -7,7 +7,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from sim.expert import _hungarian, assign, expert_actions
-from sim.oneonone import EPS, chase, pair_values, solve
+from sim.oneonone import EPS, chase, heading, pair_values
 from sim.rollout import rollout
 
 
@@ -73,8 +73,7 @@ def test_expert_actions_chase_matched_intruder_and_others_hold():
     np.testing.assert_array_equal(employed, j >= 0)
     assert np.all(act[~employed] == 0) and np.isin(act, [-1, 0, 1]).all()
     pj = np.take_along_axis(p, np.maximum(j, 0)[..., None], 1)
-    _, beta = solve(phi, pj)
-    np.testing.assert_array_equal(act[employed], chase(phi, beta, 0.005)[employed])
+    np.testing.assert_array_equal(act[employed], chase(phi, heading(phi, pj), 0.005)[employed])
 
 
 def test_unbatched_and_empty_inputs():

@@ -10,6 +10,7 @@ from sim.oneonone import (
     best_breach,
     chase,
     defender_wins,
+    heading,
     pair_values,
     solve,
     value,
@@ -95,15 +96,15 @@ def test_pair_values_matches_solve():
     np.testing.assert_allclose(V, V2, atol=1e-12)
 
 
-def simulate_1v1(phi, p, max_steps=1500):
-    """Defender chases the intruder's current best breach; the intruder plays sim.game's rule."""
+def simulate_1v1(phi, p, max_steps=1500, target=heading):
+    """Defender runs to the intruder's current best breach (sim.oneonone.heading); the intruder
+    plays sim.game's rule."""
     B = len(phi)
     s = State(phi[:, None].copy(), np.ones((B, 1), bool), p[:, None, :].copy(), np.ones((B, 1), bool))
     for _ in range(max_steps):
         if s.done.all():
             break
-        _, beta = solve(s.phi[:, 0], s.p[:, 0])
-        act = np.where(s.i_alive[:, 0], chase(s.phi[:, 0], beta, 0.005), 0)
+        act = np.where(s.i_alive[:, 0], chase(s.phi[:, 0], target(s.phi[:, 0], s.p[:, 0]), 0.005), 0)
         step(s, act[:, None])
     assert s.done.all()
     return s.captures == 1
@@ -121,6 +122,45 @@ def test_defender_wins_matches_simulation():
     agreement = (captured == wins).mean()
     print(f"1-vs-1 agreement on {len(V)} states with |V - eps| > 0.02: {agreement:.4f}")
     assert agreement >= 0.99
+
+
+def test_defender_wins_matches_simulation_far_intruders():
+    """Beyond r = sqrt(1 + (pi - eps)^2) ~ 3.2 (never reached in the game, where r <= 3) the
+    defender can win where the intruder's best point is the one opposite it. There the static V
+    is only a lower bound: while the intruder aims at the moving antipode,
+    dV/dt = 1 - r |sin(phi - theta)| / |p + d| >= 0 whatever the defender does, so a few states
+    just below the barrier are lost (0.7% of 4930 in a larger run). heading() makes V rise as
+    slowly as possible; the old tie-break (the sign of wrap(+-pi), rounding noise) loses many more.
+    """
+    rng = np.random.default_rng(6)
+    phi, p = random_states(rng, 800, 3.0, 4.0)
+    V = value(phi, p)
+    far = np.abs(V - EPS) > 0.02
+    phi, p, V = phi[far][:400], p[far][:400], V[far][:400]
+    _, beta = solve(phi, p)
+    anti = np.abs(np.abs(wrap(beta - phi)) - np.pi) < 1e-9
+    assert anti.mean() > 0.2 and (anti & (V < EPS)).sum() > 20  # winnable antipode cases present
+    wins = defender_wins(phi, p)
+    agreement = (simulate_1v1(phi, p, 3000) == wins).mean()
+    naive = (simulate_1v1(phi, p, 3000, target=lambda f, q: solve(f, q)[1]) == wins).mean()
+    print(f"1-vs-1 agreement, r in [3, 4], {len(V)} states: {agreement:.4f} (best-point tie-break: {naive:.4f})")
+    assert agreement >= 0.98 and agreement > naive + 0.01
+
+
+def test_heading_lowers_value():
+    """One defender step toward heading() lowers V, including where the best point is opposite."""
+    rng = np.random.default_rng(7)
+    phi, p = random_states(rng, 2000, 1.05, 4.0)
+    V, beta = solve(phi, p)
+    h = heading(phi, p)
+    anti = np.abs(np.abs(wrap(beta - phi)) - np.pi) < 1e-9
+    assert anti.sum() > 100
+    np.testing.assert_array_equal(h[~anti], beta[~anti])
+    dt = 1e-4
+    step_dir = np.sign(wrap(h - phi))
+    V_next, _ = solve(phi + step_dir * dt, p)
+    moved = np.abs(wrap(h - phi)) > 2 * dt  # not already on the spot
+    assert np.all(V_next[moved] < V[moved])
 
 
 def test_chase_moves_along_shorter_arc():
