@@ -1,0 +1,454 @@
+"""One defender's daemon: `agentnet run --id I --model DIR` (DESIGN.md section 6).
+
+Per tick: take obs/<id>, publish psi's w-byte message on msg/<id>, gather the step's messages of
+the teammates in play that liveliness says are alive until the comm deadline, run mu on what
+arrived (own message included) and publish the action on act/<id>.
+
+Zenoh callbacks only decode and queue; the main thread does everything else, so no lock is
+needed and no callback blocks. Emulated links (agentnet.link) act where a message arrives. In
+lockstep, a message the link drops (or delays past the deadline) stops the wait at once: the
+outcome is what a real loss gives at the deadline, without sitting out the deadline.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import os
+import queue
+import signal
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import zenoh
+
+from agentnet import wire
+from agentnet.link import Inbound, LinkSpec, check_rules
+from agentnet.model import Model
+from agentnet.zconf import ZenohOptions, open_session
+
+log = logging.getLogger("agentnet.agent")
+
+OBS, MSG, CTL, ALIVE, STOP = range(5)
+CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
+POLL_S = 0.5  # the main loop wakes at least this often (signals, parent check)
+
+
+@dataclass
+class Protocol:
+    """Step-protocol settings, sent by the simulator in each ctl state snapshot."""
+
+    mode: str = "lockstep"
+    comm_deadline_s: float = 0.1
+    max_age: int = 0  # realtime: use a teammate's message up to this many ticks old
+
+
+class Agent:
+    def __init__(self, agent_id: int, model: Model, team: str = "default", zopts: ZenohOptions | None = None,
+                 link: LinkSpec | None = None, seed: int = 0, parent_pid: int | None = None):
+        if not 0 <= agent_id < wire.MAX_AGENTS:
+            raise ValueError(f"agent id must be in 0..{wire.MAX_AGENTS - 1}, got {agent_id}")
+        self.id = agent_id
+        self.model = model
+        self.width = model.width
+        self.keys = wire.Keys(team)
+        self.zopts = zopts or ZenohOptions()
+        self.cli_link = (link or LinkSpec()).validate("--link")
+        self.inbound = Inbound(agent_id, seed, self.cli_link)
+        self.parent_pid = parent_pid
+        self.proto = Protocol()
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop = False
+        self.live: set[int] = set()  # teammates whose liveliness token is up
+        self.state_seq = -1
+        self.run_id = None
+        self.drops: Counter = Counter()  # reason -> count, for this run
+        self.totals: Counter = Counter()  # everything, for the exit summary
+        self.sent = self.sent_bytes = self.delivered = self.acted = 0
+        self._reset_tick()
+        self.box: dict[int, dict[int, bytes]] = {}  # sender -> tick -> message
+        self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
+        self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
+        self.held_obs: tuple | None = None  # an observation waiting for its ctl snapshot
+        self.last_tick = -1
+        self.tick_times: list[float] = []
+
+    def _reset_tick(self) -> None:
+        self.tick = -1
+        self.obs = None
+        self.expected: set[int] = set()
+        self.deadline = 0.0
+        self.own_msg = b""
+
+    # Zenoh side: decode nothing heavy, never block -----------------------------------------------------
+
+    def _on_obs(self, s: zenoh.Sample) -> None:
+        self.q.put((OBS, s.payload.to_bytes()))
+
+    def _on_msg(self, s: zenoh.Sample) -> None:
+        self.q.put((MSG, str(s.key_expr), s.payload.to_bytes(), time.monotonic()))
+
+    def _on_ctl(self, s: zenoh.Sample) -> None:
+        self.q.put((CTL, s.payload.to_bytes()))
+
+    def _on_alive(self, s: zenoh.Sample) -> None:
+        self.q.put((ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT))
+
+    def _signal(self, signum, frame) -> None:
+        self.stop = True
+        self.q.put((STOP,))
+
+    # The daemon ------------------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        torch.set_num_threads(1)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._signal)
+        k = self.keys
+        t0 = time.monotonic()
+        with open_session(self.zopts) as z:
+            cb = zenoh.handlers.Callback
+            subs = [
+                z.declare_subscriber(k.obs(self.id), cb(self._on_obs, indirect=False)),
+                z.declare_subscriber(k.msg("*"), cb(self._on_msg, indirect=False),
+                                     allowed_origin=zenoh.Locality.REMOTE),
+                z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
+                z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
+            ]
+            self.pub_msg = z.declare_publisher(k.msg(self.id), express=True)
+            self.pub_act = z.declare_publisher(k.act(self.id), express=True)
+            token = z.liveliness().declare_token(k.alive(self.id))
+            log.info("agent %d up in %.2fs: team %s, model %s (width %d, fov %d), zid %s", self.id,
+                     time.monotonic() - t0, k.team, self.model.path, self.width, self.model.fov, z.zid())
+            self._status()
+            try:
+                with torch.inference_mode():
+                    self._loop()
+            finally:
+                token.undeclare()
+                for s in subs:
+                    s.undeclare()
+        self._summary()
+        return 0
+
+    def _loop(self) -> None:
+        next_poll = time.monotonic() + POLL_S
+        while not self.stop:
+            now = time.monotonic()
+            wake = min(next_poll, self._next_timer())
+            try:
+                ev = self.q.get(timeout=max(wake - now, 0.0)) if wake > now else self.q.get_nowait()
+            except queue.Empty:
+                ev = None
+            if ev is not None:
+                self._dispatch(ev)
+            now = time.monotonic()
+            self._timers(now)
+            if now >= next_poll:
+                next_poll = now + POLL_S
+                if self.parent_pid is not None and os.getppid() != self.parent_pid:
+                    log.warning("agent %d: parent %d is gone, exiting", self.id, self.parent_pid)
+                    self.stop = True
+
+    def _dispatch(self, ev: tuple) -> None:
+        kind = ev[0]
+        if kind == MSG:
+            self._msg(ev[1], ev[2], ev[3])
+        elif kind == OBS:
+            self._obs(ev[1])
+        elif kind == CTL:
+            self._ctl(ev[1])
+        elif kind == ALIVE:
+            self._alive(ev[1], ev[2])
+
+    def _drop(self, reason: str, what: str) -> None:
+        self.drops[reason] += 1
+        self.totals[reason] += 1
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("agent %d drops %s: %s", self.id, what, reason)
+
+    # Liveliness and ctl --------------------------------------------------------------------------------
+
+    def peers_mask(self) -> int:
+        return wire.mask(self.live)
+
+    def _status(self, info: bool = True) -> None:
+        extra = {"model": str(self.model.path), "width": self.width, "fov": self.model.fov, "pid": os.getpid(),
+                 "run": self.run_id} if info else None
+        self.pub_act.put(wire.pack_act(self.last_tick, None, self.peers_mask(), extra))
+
+    def _alive(self, key: str, up: bool) -> None:
+        try:
+            i = wire.parse_id(key)
+        except wire.WireError:
+            self._drop("unknown_id", f"liveliness {key}")
+            return
+        if i == self.id:
+            return
+        before = set(self.live)
+        if up:
+            self.live.add(i)
+        else:
+            self.live.discard(i)
+            self.expected.discard(i)
+        if self.live != before:
+            log.info("agent %d: teammate %d %s", self.id, i, "joined" if up else "left")
+            self._status(info=False)
+            self._try_act(time.monotonic())
+
+    def _ctl(self, payload: bytes) -> None:
+        try:
+            m = wire.unpack_ctl(payload)
+        except wire.WireError as e:
+            self._drop(e.reason, "ctl")
+            return
+        kind = m["type"]
+        if kind == "state":
+            self._state(m)
+        elif kind == "start":  # ticks run on across games, so nothing needs clearing
+            log.debug("agent %d: game %s starts", self.id, m.get("game"))
+        elif kind == "out":
+            if self.id in m.get("ids", ()):
+                log.info("agent %d: consumed at tick %s", self.id, m.get("tick"))
+        elif kind == "end":
+            self._report()
+        elif kind == "shutdown":
+            log.info("agent %d: simulator shutdown", self.id)
+            self.stop = True
+
+    def _state(self, m: dict) -> None:
+        """A full ctl snapshot from the simulator: protocol, links, run id."""
+        if m["seq"] <= self.state_seq and m.get("run") == self.run_id:
+            return
+        try:
+            mode = m.get("mode", "lockstep")
+            if mode not in ("lockstep", "realtime"):
+                raise ValueError(f"mode {mode!r}")
+            proto = Protocol(mode, float(m.get("comm_deadline_ms", 100)) / 1000.0, int(m.get("max_age", 0)))
+            base = LinkSpec.from_dict({**self.cli_link.to_dict(), **m.get("link", {})}, "ctl.link")
+            rules = check_rules(list(m.get("links", [])), "ctl.links")
+            seed = m.get("link_seed", self.inbound.seed)
+            if not isinstance(seed, int):
+                raise ValueError("link_seed")
+        except (ValueError, TypeError) as e:
+            self._drop("malformed", f"ctl state ({e})")
+            return
+        if m.get("run") != self.run_id:
+            self.run_id = m.get("run")
+            self.drops.clear()
+            self.sent = self.sent_bytes = self.delivered = self.acted = 0
+            self.inbound = Inbound(self.id, seed, base, rules)
+            self.tick_times = []
+        else:
+            self.inbound.configure(base, rules, seed)
+        self.state_seq = m["seq"]
+        self.proto = proto
+        log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
+        self._status()
+        if self.held_obs is not None and self.held_obs[1].ctl_seq <= self.state_seq:
+            held, self.held_obs = self.held_obs, None
+            self._take_obs(held[1])
+
+    def _report(self) -> None:
+        st = self.inbound.stats()
+        info = {"run": self.run_id, "sent": self.sent, "sent_bytes": self.sent_bytes, "delivered": self.delivered,
+                "acted": self.acted, "link_offered": st["offered"], "link_dropped": st["dropped"],
+                "link_expected_drops": st["expected_drops"], "link_duplicated": st["duplicated"],
+                "drops": dict(self.drops)}
+        if self.tick_times:
+            t = np.asarray(self.tick_times) * 1000
+            info["compute_ms_p50"] = float(np.percentile(t, 50))
+            info["compute_ms_p99"] = float(np.percentile(t, 99))
+        self.pub_act.put(wire.pack_act(self.last_tick, None, self.peers_mask(), info))
+
+    # Observations ---------------------------------------------------------------------------------------
+
+    def _obs(self, payload: bytes) -> None:
+        try:
+            o = wire.unpack_obs(payload)
+        except wire.WireError as e:
+            self._drop(e.reason, "obs")
+            return
+        if o.tick <= self.last_tick:
+            self._drop("stale", f"obs tick {o.tick}")
+            return
+        if o.ctl_seq > self.state_seq:
+            if self.held_obs is not None:
+                self._drop("ctl_missing", f"obs tick {self.held_obs[1].tick}")
+            self.held_obs = (time.monotonic() + CTL_WAIT_S, o)
+            return
+        self._take_obs(o)
+
+    def _take_obs(self, o: wire.Obs) -> None:
+        t0 = time.perf_counter()
+        if self.obs is not None:  # realtime: a newer tick overtook the one still waiting
+            self._drop("overtaken", f"own tick {self.tick}")
+        self.last_tick = o.tick
+        if not o.alive:
+            self._reset_tick()
+            return
+        own = torch.frombuffer(bytearray(o.own), dtype=torch.float32).view(1, 2)
+        n = len(o.intr) // 8
+        intr = torch.frombuffer(bytearray(o.intr), dtype=torch.float32).view(1, n, 2) if n else torch.zeros(1, 0, 2)
+        if not (torch.isfinite(own).all() and torch.isfinite(intr).all()):
+            self._drop("malformed", f"obs tick {o.tick}: not finite")
+            self._reset_tick()
+            return
+        seen = torch.ones(1, n, dtype=torch.bool)
+        self.tick = o.tick
+        self.obs = (own, intr, seen)
+        self.expected = set(wire.ids(o.roster & self.peers_mask()))
+        self.expected.discard(self.id)
+        now = time.monotonic()
+        self.deadline = now + self.proto.comm_deadline_s
+        self._prune(o.tick)
+        if self.width:
+            self.own_msg = self.model.psi(own, intr, seen).numpy().tobytes()
+            payload = wire.pack_msg(o.tick, self.own_msg)
+            self.pub_msg.put(payload)
+            self.sent += 1
+            self.sent_bytes += len(payload)
+        else:
+            self.expected = set()
+        self.tick_times.append(time.perf_counter() - t0)
+        if self.proto.mode == "lockstep":
+            self._late_pending(now)
+        self._try_act(now)
+
+    def _prune(self, tick: int) -> None:
+        oldest = tick - self.proto.max_age
+        for box in self.box.values():
+            for t in [t for t in box if t < oldest]:
+                del box[t]
+        for t in [t for t in self.lost if t < tick]:
+            del self.lost[t]
+
+    # Messages ---------------------------------------------------------------------------------------------
+
+    def _msg(self, key: str, payload: bytes, arrived: float) -> None:
+        try:
+            s = wire.parse_id(key)
+            tick, m = wire.unpack_msg(payload, self.width)
+        except wire.WireError as e:
+            self._drop(e.reason, f"msg on {key}")
+            return
+        if s == self.id:
+            self._drop("own_id", f"msg on {key} from another session")
+            return
+        if tick <= self.last_tick - self.proto.max_age - 1 or tick > self.last_tick + 1000:
+            self._drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
+            return
+        copies = self.inbound.link(s).offer()
+        if not copies:
+            self._drop("link_drop", f"msg from {s} tick {tick}")
+            self.lost.setdefault(tick, set()).add(s)
+            self._try_act(arrived)
+            return
+        for d in copies:
+            if d == 0.0:
+                self._deliver(s, tick, m)
+            else:
+                heapq.heappush(self.pending, (arrived + d, id(m) + len(self.pending), s, tick, m))
+        if self.pending and self.proto.mode == "lockstep" and tick == self.tick:
+            self._late_pending(time.monotonic())
+        self._try_act(time.monotonic())
+
+    def _deliver(self, s: int, tick: int, m: bytes) -> None:
+        box = self.box.setdefault(s, {})
+        if tick in box:
+            self._drop("duplicate", f"msg from {s} tick {tick}")
+            return
+        if self.proto.max_age:
+            if tick < self.last_tick - self.proto.max_age:
+                self._drop("too_old", f"msg from {s} tick {tick}")
+                return
+        elif tick < self.tick or (tick == self.tick and self.obs is None):  # already acted on that tick
+            self._drop("stale", f"msg from {s} tick {tick}")
+            return
+        box[tick] = m
+
+    def _late_pending(self, now: float) -> None:
+        """Lockstep: a delayed copy due after this tick's deadline will be late; count it now."""
+        keep = []
+        for item in self.pending:
+            due, _, s, tick, _m = item
+            if tick == self.tick and due > self.deadline:
+                self._drop("late", f"msg from {s} tick {tick} (due {1000 * (due - now):.1f} ms from now)")
+                self.lost.setdefault(tick, set()).add(s)
+            else:
+                keep.append(item)
+        if len(keep) != len(self.pending):
+            self.pending = keep
+            heapq.heapify(self.pending)
+
+    def _next_timer(self) -> float:
+        t = float("inf")
+        if self.pending:
+            t = self.pending[0][0]
+        if self.obs is not None:
+            t = min(t, self.deadline)
+        if self.held_obs is not None:
+            t = min(t, self.held_obs[0])
+        return t
+
+    def _timers(self, now: float) -> None:
+        while self.pending and self.pending[0][0] <= now:
+            _, _, s, tick, m = heapq.heappop(self.pending)
+            self._deliver(s, tick, m)
+        if self.held_obs is not None and self.held_obs[0] <= now:
+            held, self.held_obs = self.held_obs, None
+            self._drop("ctl_missing", f"ctl {held[1].ctl_seq} for obs tick {held[1].tick}; using the last one")
+            self._take_obs(held[1])
+        self._try_act(now)
+
+    # Acting ------------------------------------------------------------------------------------------------
+
+    def _heard(self, s: int) -> bytes | None:
+        box = self.box.get(s)
+        if not box:
+            return None
+        if self.tick in box:
+            return box[self.tick]
+        if self.proto.max_age:
+            t = max((t for t in box if t <= self.tick), default=None)
+            if t is not None and t >= self.tick - self.proto.max_age:
+                return box[t]
+        return None
+
+    def _try_act(self, now: float) -> None:
+        if self.obs is None:
+            return
+        if now < self.deadline:
+            box, lost = self.box, self.lost.get(self.tick, ())
+            for s in self.expected:
+                if s not in lost and self.tick not in box.get(s, ()):
+                    return  # still waiting for s
+        t0 = time.perf_counter()
+        own, intr, seen = self.obs
+        heard = []  # in id order, the agent's own message at its place, as the team network sums them
+        for s in sorted(self.expected | {self.id}):
+            m = self.own_msg if s == self.id else self._heard(s)
+            if m is not None:
+                heard.append(m)
+            elif s not in self.lost.get(self.tick, ()):
+                self._drop("missed", f"msg from {s} tick {self.tick}: deadline")
+        self.delivered += len(heard) - 1
+        if self.width:
+            msgs = torch.frombuffer(bytearray(b"".join(heard)), dtype=torch.uint8).view(1, len(heard), self.width)
+        else:
+            msgs = torch.zeros(1, 1, 0, dtype=torch.uint8)
+        mmask = torch.ones(1, msgs.shape[1], dtype=torch.bool)
+        action = int(self.model.mu(own, intr, seen, msgs, mmask)[0])
+        self.pub_act.put(wire.pack_act(self.tick, action, self.peers_mask()))
+        self.acted += 1
+        self.tick_times[-1] += time.perf_counter() - t0
+        self.obs = None
+
+    def _summary(self) -> None:
+        st = self.inbound.stats()
+        log.info("agent %d exits: %d ticks acted, %d msgs sent, %d heard; link offered %d dropped %d; drops %s",
+                 self.id, self.acted, self.sent, self.delivered, st["offered"], st["dropped"],
+                 dict(self.totals) or "none")

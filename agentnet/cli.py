@@ -1,0 +1,273 @@
+"""The `agentnet` command line: run, sim, launch, demo, monitor, plot.
+
+Heavy modules (torch, numpy, the simulator) are imported inside the commands that need them, so
+`agentnet --help` and `agentnet monitor` start fast.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="agentnet runtime: defender daemons, the simulator service, scenarios and the demo.")
+
+# Options shared by every command that opens a Zenoh session (all of them go to agentnet.zconf).
+Connect = Annotated[list[str] | None, typer.Option("--connect", "-e", help="Zenoh endpoint to connect to "
+                                                  "(repeatable), e.g. tcp/10.0.0.5:7447", rich_help_panel="Zenoh")]
+Listen = Annotated[list[str] | None, typer.Option("--listen", "-l", help="Zenoh endpoint to listen on (repeatable)",
+                                                 rich_help_panel="Zenoh")]
+ZConfig = Annotated[Path | None, typer.Option(
+    "--zenoh-config", help="Zenoh JSON5 config file, passed through (TLS, auth, access control); flags apply on top",
+    rich_help_panel="Zenoh")]
+ZMode = Annotated[str | None, typer.Option("--zenoh-mode", help="peer (default), client or router",
+                                          rich_help_panel="Zenoh")]
+Multicast = Annotated[bool | None, typer.Option("--multicast/--no-multicast", help="multicast scouting "
+                                               "(default: on, zenoh's default)", rich_help_panel="Zenoh")]
+LogLevel = Annotated[str, typer.Option("--log-level", help="debug, info, warning or error")]
+
+# Link emulation options (agentnet.link.LinkSpec).
+Drop = Annotated[float, typer.Option("--drop", help="probability that an inbound message is lost",
+                                     rich_help_panel="Link emulation")]
+Loss = Annotated[str, typer.Option("--loss", help="independent or gilbert (bursty)", rich_help_panel="Link emulation")]
+Burst = Annotated[float, typer.Option("--burst", help="gilbert: mean loss-burst length in messages",
+                                      rich_help_panel="Link emulation")]
+Latency = Annotated[float, typer.Option("--latency-ms", help="added delay (ms)", rich_help_panel="Link emulation")]
+Jitter = Annotated[float, typer.Option("--jitter-ms", help="delay jitter, uniform +- (ms)",
+                                       rich_help_panel="Link emulation")]
+Dup = Annotated[float, typer.Option("--duplicate", help="probability of a duplicate copy",
+                                    rich_help_panel="Link emulation")]
+Reorder = Annotated[float, typer.Option("--reorder", help="probability that a message is held back "
+                                        "--reorder-ms so later ones overtake it", rich_help_panel="Link emulation")]
+ReorderMs = Annotated[float, typer.Option("--reorder-ms", rich_help_panel="Link emulation")]
+
+
+def _zopts(connect, listen, zconfig, zmode, multicast):
+    from agentnet.zconf import ZenohOptions
+
+    opts = ZenohOptions(list(connect or []), list(listen or []), str(zconfig) if zconfig else None, zmode, multicast)
+    try:
+        opts.validate()
+    except ValueError as e:
+        _fail(str(e))
+    return opts
+
+
+def _logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+
+
+def _fail(msg: str, code: int = 2):
+    typer.echo(f"agentnet: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _link(drop, loss, burst, latency, jitter, dup, reorder, reorder_ms):
+    from agentnet.link import LinkSpec
+
+    try:
+        return LinkSpec(drop, loss, burst, latency, jitter, dup, reorder, reorder_ms).validate("--link")
+    except ValueError as e:
+        _fail(str(e).replace("--link.", "--").replace("_", "-"))
+
+
+def _write_json(path: Path | None, res: dict) -> None:
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=1) + "\n")
+    typer.echo(f"results: {path}", err=True)
+
+
+@app.command()
+def run(
+    id: Annotated[int, typer.Option("--id", help="this defender's id, 0..N-1")],
+    model: Annotated[Path, typer.Option("--model", help="exported model folder (psi.pt, mu.pt, manifest.json)")],
+    team: Annotated[str, typer.Option("--team", help="team name: keys live under agentnet/<team>/")] = "default",
+    drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
+    jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
+    seed: Annotated[int, typer.Option("--seed", help="link emulation seed (the simulator may set it)")] = 0,
+    parent_pid: Annotated[int | None, typer.Option("--parent-pid", help="exit when this parent process is gone")]
+    = None,
+    connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
+    multicast: Multicast = None, log_level: LogLevel = "info",
+) -> None:
+    """One defender's daemon: observation in, message out, teammates' messages in, action out.
+
+    Runs until SIGINT/SIGTERM or the simulator's shutdown. The --drop/--latency-ms/... options set
+    this agent's inbound links; a simulator's ctl snapshot can override them per link.
+    """
+    _logging(log_level)
+    zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
+    link = _link(drop, loss, burst, latency_ms, jitter_ms, duplicate, reorder, reorder_ms)
+    from agentnet.wire import check_team
+
+    try:
+        check_team(team)
+    except ValueError as e:
+        _fail(str(e))
+    from agentnet.agent import Agent
+    from agentnet.model import ModelError, load_model
+
+    try:
+        m = load_model(model)
+    except ModelError as e:
+        _fail(str(e))
+    try:
+        code = Agent(id, m, team, zopts, link, seed, parent_pid).run()
+    except ValueError as e:
+        _fail(str(e))
+    raise typer.Exit(code)
+
+
+@app.command()
+def sim(
+    n: Annotated[int, typer.Option("--n", help="team size: n defenders vs n intruders")],
+    team: Annotated[str, typer.Option("--team", help="team name")] = "default",
+    games: Annotated[int, typer.Option("--games", help="number of games")] = 1,
+    seed: Annotated[int, typer.Option("--seed", help="game seed (game i of size n under seed S)")] = 0,
+    first_index: Annotated[int, typer.Option("--first-index", help="index of the first game")] = 0,
+    fov: Annotated[int, typer.Option("--fov", help="observation field of view: 360 or 180")] = 360,
+    lockstep: Annotated[bool, typer.Option("--lockstep", help="wait for every live agent (default)")] = True,
+    rate: Annotated[float | None, typer.Option("--rate", help="realtime mode: step at HZ")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the results JSON here")] = None,
+    traj: Annotated[Path | None, typer.Option("--traj", help="write the trajectory (.npz) here")] = None,
+    start_timeout: Annotated[float, typer.Option("--start-timeout", help="seconds to wait for the agents")] = 60.0,
+    comm_deadline_ms: Annotated[float, typer.Option("--comm-deadline-ms", help="agents' wait for messages")] = 100.0,
+    act_deadline_ms: Annotated[float, typer.Option("--act-deadline-ms", help="lockstep wait for actions")] = 1000.0,
+    max_age: Annotated[int, typer.Option("--max-age", help="realtime: oldest usable message, in ticks")] = 0,
+    max_steps: Annotated[int, typer.Option("--max-steps", help="a game's time limit in steps")] = 1000,
+    drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
+    jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
+    connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
+    multicast: Multicast = None, log_level: LogLevel = "info",
+) -> None:
+    """The simulator service: plays seeded games with the agents of --team and writes the results.
+
+    Waits until agents 0..n-1 are alive (liveliness), up to --start-timeout. Link options set every
+    agent's inbound links through the ctl snapshot.
+    """
+    _logging(log_level)
+    zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
+    link = _link(drop, loss, burst, latency_ms, jitter_ms, duplicate, reorder, reorder_ms)
+    from agentnet.zconf import open_session
+    from sim.service import SimConfig, SimService
+
+    cfg = SimConfig(team=team, n=n, games=games, seed=seed, fov=fov, first_index=first_index,
+                    mode="realtime" if rate else "lockstep", rate_hz=rate or 100.0, start_timeout_s=start_timeout,
+                    comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms, max_age=max_age,
+                    max_steps=max_steps, link=link.to_dict(), record=traj is not None)
+    try:
+        cfg.validate()
+    except ValueError as e:
+        _fail(str(e))
+    with open_session(zopts) as z:
+        try:
+            res = SimService(z, cfg).run()
+        except TimeoutError as e:
+            _fail(str(e), 1)
+    if traj is not None:
+        import numpy as np
+
+        np.savez_compressed(traj, **res.pop("traj"))
+        typer.echo(f"trajectory: {traj}", err=True)
+    from agentnet.report import summary
+
+    typer.echo(summary(res))
+    _write_json(json_path, res)
+
+
+def _progress_bar():
+    """A rich progress bar over (sweep point, games done) callbacks; returns (callback, context)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   transient=True)
+    tasks: dict[int, int] = {}
+
+    def cb(point: int, points: int, done: int, games: int) -> None:
+        if point not in tasks:
+            label = f"run {point + 1}/{points}" if points > 1 else "games"
+            tasks[point] = bar.add_task(label, total=games)
+        bar.update(tasks[point], completed=done)
+
+    return cb, bar
+
+
+def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
+            log_level: str) -> dict:
+    from agentnet.launcher import Interrupted, launch
+    from agentnet.model import ModelError
+    from agentnet.scenario import ScenarioError, load
+
+    try:
+        sc = load(scenario, model)
+    except ScenarioError as e:
+        _fail(str(e))
+    cb, bar = _progress_bar()
+    try:
+        with bar:
+            return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb)
+    except ModelError as e:
+        _fail(str(e))
+    except Interrupted as e:
+        _fail(f"interrupted ({e}); every agent process was stopped", 130)
+    except TimeoutError as e:
+        _fail(str(e), 1)
+
+
+def _print_report(rep: dict) -> None:
+    from agentnet.report import summary, table
+
+    if "runs" in rep:
+        f = rep["sweep"]["field"]
+        typer.echo(table([(f"{f}={r['sweep_point'][f]}", r) for r in rep["runs"]]))
+    else:
+        typer.echo(summary(rep))
+    typer.echo(f"agent logs: {rep['logs']}   wall time {rep['wall_s']:.1f} s", err=True)
+
+
+@app.command()
+def launch(
+    scenario: Annotated[Path, typer.Argument(help="scenario file (TOML), e.g. scenarios/demo.toml")],
+    listen: Listen = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the report (results JSON) here")] = None,
+    model: Annotated[str | None, typer.Option("--model", help="use this model folder instead of the file's")] = None,
+    logs: Annotated[Path | None, typer.Option("--logs", help="folder for the agents' logs (default: a temp dir)")]
+    = None,
+    traj: Annotated[Path | None, typer.Option("--traj", help="write the (first run's) trajectory .npz here")] = None,
+    connect: Connect = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None, multicast: Multicast = None,
+    log_level: LogLevel = "warning",
+) -> None:
+    """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
+
+    --listen ENDPOINT (e.g. tcp/127.0.0.1:7600) lets an outside Zenoh session connect and watch
+    agentnet/<team>/** live (see `agentnet monitor`). No process is left behind, even on Ctrl-C.
+    """
+    _logging(log_level)
+    zopts = _zopts(connect, None, zenoh_config, zenoh_mode, multicast)
+    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level)
+    if traj is not None:
+        import numpy as np
+
+        first = rep["runs"][0] if "runs" in rep else rep
+        np.savez_compressed(traj, **first.pop("traj"))
+        for r in rep.get("runs", []):
+            r.pop("traj", None)
+        typer.echo(f"trajectory: {traj}", err=True)
+    _print_report(rep)
+    _write_json(json_path, rep)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

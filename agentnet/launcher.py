@@ -1,0 +1,182 @@
+"""`agentnet launch`: the simulator and N agent processes for one scenario, faults on schedule.
+
+The launcher opens the simulator's session in this process and starts each agent with subprocess
+(fork + exec, never a fork of this process after zenoh opened), each in its own process group,
+logging to <logs>/agent-<id>.log. Whatever happens (end, error, Ctrl-C, SIGTERM), every agent
+process group gets SIGTERM, then SIGKILL, before `launch` returns; agents also exit by themselves
+if the launcher disappears (--parent-pid).
+
+Discovery on one machine: the launcher listens on a free tcp/127.0.0.1 port and the agents connect
+to it, so the simulator <-> agent links never depend on scouting; agents find each other by zenoh's
+multicast scouting and the launcher's gossip (docs/RUNTIME.md). User endpoints (--connect, a zenoh
+config file) apply to every session on top of that.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from agentnet.model import load_model
+from agentnet.scenario import Fault, Scenario, partition_rules
+from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+
+log = logging.getLogger("agentnet.launch")
+
+
+class Interrupted(Exception):
+    """SIGINT/SIGTERM during a launch."""
+
+
+class AgentProcs:
+    """The agent processes of one launch."""
+
+    def __init__(self, model: Path, team: str, zopts: ZenohOptions, logs: Path, log_level: str = "info"):
+        self.model, self.team, self.zopts, self.logs, self.log_level = model, team, zopts, logs, log_level
+        self.procs: dict[int, subprocess.Popen] = {}
+        self.dead: list[subprocess.Popen] = []
+
+    def start(self, i: int) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", str(i), "--model", str(self.model),
+               "--team", self.team, "--parent-pid", str(os.getpid()), "--log-level", self.log_level,
+               *self.zopts.to_args()]
+        out = open(self.logs / f"agent-{i}.log", "ab")
+        try:
+            p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                 start_new_session=True)
+        finally:
+            out.close()
+        self.procs[i] = p
+        return p
+
+    def kill(self, i: int) -> None:
+        """kill -9 the agent's whole process group, and reap it."""
+        p = self.procs.pop(i)
+        _signal_group(p, signal.SIGKILL)
+        p.wait()
+        self.dead.append(p)
+
+    def running(self) -> list[int]:
+        return sorted(i for i, p in self.procs.items() if p.poll() is None)
+
+    def close(self, grace: float = 3.0) -> dict[int, int | None]:
+        """Stop everything: SIGTERM to each group, then SIGKILL after `grace` seconds. Exit codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                _signal_group(p, signal.SIGTERM)
+        end = time.monotonic() + grace
+        for p in self.procs.values():
+            try:
+                p.wait(max(end - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in list(self.procs.values()) + self.dead:
+            _signal_group(p, signal.SIGKILL)  # also reaps any grandchild left in the group
+            p.wait()
+        codes = {i: p.returncode for i, p in self.procs.items()}
+        self.procs.clear()
+        return codes
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+class _Faults:
+    """Applies a scenario's faults when the simulator reaches their (game, step)."""
+
+    def __init__(self, sc: Scenario, procs: AgentProcs):
+        self.sc, self.procs = sc, procs
+        self.todo: dict[tuple[int, int], list[Fault]] = {}
+        for f in sc.faults:
+            self.todo.setdefault((f.game, f.step), []).append(f)
+        self.partition: list[dict] = []
+
+    def __call__(self, svc, game: int, step: int) -> None:
+        for f in self.todo.pop((game, step), []):
+            self.apply(svc, f)
+
+    def apply(self, svc, f: Fault) -> None:
+        rec = f.to_dict()
+        log.info("fault at game %d step %d: %s", f.game, f.step, rec)
+        if f.kind == "kill":
+            self.procs.kill(f.agent)
+        elif f.kind in ("restart", "add"):
+            t0 = time.monotonic()
+            self.procs.start(f.agent)
+            if f.wait:
+                rec["ready"] = svc.wait_ready({f.agent}, self.sc.start_timeout_s)
+                rec["wait_s"] = round(time.monotonic() - t0, 3)
+        elif f.kind in ("partition", "heal"):
+            self.partition = partition_rules(f.groups) if f.kind == "partition" else []
+            svc.set_links(links=self.sc.links + self.partition)
+        elif f.kind == "link":
+            svc.set_links(link={**svc.link, **f.link})
+        svc.record_fault(rec)
+
+
+def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
+           logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None) -> dict:
+    """Run a scenario to the end and return its report: the results dict of DESIGN.md section 7 (one per
+    sweep point under "sweep"). `monitor`: extra endpoints this session listens on, for outside sessions."""
+    from sim.service import SimConfig, SimService
+
+    zopts = zopts or ZenohOptions()
+    model = load_model(sc.model)  # a missing or broken model fails here, before anything starts
+    fov = sc.fov or model.fov
+    team = sc.team or f"{sc.name}-{os.getpid()}"
+    logs = Path(logs or tempfile.mkdtemp(prefix=f"agentnet-{sc.name}-"))
+    logs.mkdir(parents=True, exist_ok=True)
+    own_ep = free_tcp_endpoint()
+    sim_opts = replace(zopts, listen=list(zopts.listen) + [own_ep] + list(monitor or []))
+    agent_opts = replace(zopts, listen=[], connect=list(zopts.connect) + [own_ep])
+    procs = AgentProcs(sc.model, team, agent_opts, logs, log_level)
+    faults = _Faults(sc, procs)
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def stop(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    for s in old:
+        signal.signal(s, stop)
+    t0 = time.monotonic()
+    runs = []
+    try:
+        with open_session(sim_opts) as z:
+            for i in sc.agents:
+                procs.start(i)
+            points = sc.points()
+            for j, (fld, value, link) in enumerate(points):
+                cfg = SimConfig(team=team, n=sc.n, games=sc.games, seed=sc.seed, fov=fov, first_index=sc.first_index,
+                                mode=sc.mode, rate_hz=sc.rate_hz, start_timeout_s=sc.start_timeout_s,
+                                comm_deadline_ms=sc.comm_deadline_ms, act_deadline_ms=sc.act_deadline_ms,
+                                max_age=sc.max_age, max_steps=sc.max_steps, link=link.to_dict(), links=sc.links,
+                                expect=sc.agents,
+                                record=record, shutdown=j == len(points) - 1, run_id=f"{team}-{j}")
+                prog = None if progress is None else (lambda d, g, j=j: progress(j, len(points), d, g))
+                res = SimService(z, cfg, on_step=faults, progress=prog).run()
+                if fld is not None:
+                    res["sweep_point"] = {fld: value}
+                runs.append(res)
+    finally:
+        codes = procs.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    report = dict(runs[0]) if len(runs) == 1 else {"sweep": {"field": sc.sweep_field, "values": sc.sweep_values},
+                                                    "runs": runs}
+    report["scenario"] = sc.to_dict()
+    report["team"] = team
+    report["logs"] = str(logs)
+    report["wall_s"] = round(time.monotonic() - t0, 2)
+    report["agent_exit_codes"] = {str(i): c for i, c in codes.items()}
+    return report

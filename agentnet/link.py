@@ -1,0 +1,184 @@
+"""Lossy-link emulation (DESIGN.md section 6), applied where a message arrives.
+
+Radio loss is per receiver, so a link is one (sender -> receiver) pair with its own seeded random
+stream: a run is reproducible and one link's losses do not shift another's. Per message, a link
+decides drop or deliver, the delay (latency + uniform jitter), a duplicate copy, and a reorder
+(the message is held back `reorder_ms` so later ones overtake it).
+
+Loss models:
+    independent   each message is dropped with probability `drop`
+    gilbert       Gilbert-Elliott: a good state that delivers and a bad state that drops; the chain
+                  is set so the long-run loss rate is `drop` and a loss burst lasts `burst` messages
+                  on average (p_bad->good = 1/burst, p_good->bad = drop/(1-drop)/burst).
+A partition is drop 1.0 between groups.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import asdict, dataclass, fields, replace
+
+LOSS_MODELS = ("independent", "gilbert")
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    drop: float = 0.0  # long-run probability that a message is lost
+    loss: str = "independent"  # or "gilbert"
+    burst: float = 1.0  # gilbert: mean loss-burst length, in messages
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0  # delay is uniform in latency +- jitter (never below 0)
+    duplicate: float = 0.0  # probability of a second copy
+    reorder: float = 0.0  # probability that a message is held back by reorder_ms
+    reorder_ms: float = 20.0
+
+    def validate(self, where: str = "link") -> LinkSpec:
+        """Raise ValueError naming the field (`where`.field) for a bad value."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "loss":
+                if v not in LOSS_MODELS:
+                    raise ValueError(f"{where}.loss must be one of {', '.join(LOSS_MODELS)}, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+                raise ValueError(f"{where}.{f.name} must be a number, got {v!r}")
+        for name in ("drop", "duplicate", "reorder"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{where}.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        for name in ("latency_ms", "jitter_ms", "reorder_ms"):
+            if not 0.0 <= getattr(self, name) <= 60_000:
+                raise ValueError(f"{where}.{name} must be in [0, 60000] ms, got {getattr(self, name)!r}")
+        if self.burst < 1.0:
+            raise ValueError(f"{where}.burst must be >= 1 message, got {self.burst!r}")
+        if self.loss == "gilbert" and self.drop < 1.0 and self.drop / (1.0 - self.drop) > self.burst:
+            need = self.drop / (1.0 - self.drop)
+            raise ValueError(f"{where}.burst must be >= drop/(1-drop) = {need:.3g} for gilbert loss at "
+                             f"drop {self.drop}, got {self.burst!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "link") -> LinkSpec:
+        names = {f.name for f in fields(cls)}
+        for k in d:
+            if k not in names:
+                raise ValueError(f"{where}.{k} is not a link setting (known: {', '.join(sorted(names))})")
+        return cls(**d).validate(where)
+
+
+RULE_KEYS = ("from", "to")
+
+
+def resolve(base: LinkSpec, rules: list[dict], sender: int, receiver: int) -> LinkSpec:
+    """The spec of link sender -> receiver: `base`, then every matching rule in order.
+    A rule is {"from": [ids] (absent: all), "to": [ids] (absent: all), <LinkSpec fields>}."""
+    spec = base
+    for r in rules:
+        if ("from" in r and sender not in r["from"]) or ("to" in r and receiver not in r["to"]):
+            continue
+        spec = replace(spec, **{k: v for k, v in r.items() if k not in RULE_KEYS})
+    return spec
+
+
+def check_rules(rules: list, where: str = "links") -> list[dict]:
+    """Validate link rules (scenario or ctl); raise ValueError naming the field."""
+    if not isinstance(rules, list):
+        raise ValueError(f"{where} must be a list of link rules")
+    for n, r in enumerate(rules):
+        w = f"{where}[{n}]"
+        if not isinstance(r, dict):
+            raise ValueError(f"{w} must be a table")
+        for k in RULE_KEYS:
+            if k in r and (not isinstance(r[k], list)
+                           or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in r[k])):
+                raise ValueError(f"{w}.{k} must be a list of agent ids")
+        LinkSpec.from_dict({k: v for k, v in r.items() if k not in RULE_KEYS}, w)
+        resolve(LinkSpec(), [r], 0, 0).validate(w)
+    return rules
+
+
+class Link:
+    """One emulated (sender -> receiver) link with its own random stream."""
+
+    def __init__(self, spec: LinkSpec, seed: int, sender: int, receiver: int):
+        self.spec = spec
+        self.rng = random.Random(f"agentnet-link:{seed}:{sender}:{receiver}")
+        self.bad = False  # Gilbert-Elliott state
+        self.offered = 0
+        self.dropped = 0
+        self.duplicated = 0
+        self.expected = 0.0  # sum of the configured drop over offered messages
+
+    def _lost(self) -> bool:
+        s, u = self.spec, self.rng.random()
+        if s.loss == "independent":
+            return u < s.drop
+        if s.drop >= 1.0:
+            self.bad = True
+        elif s.drop <= 0.0:
+            self.bad = False
+        elif self.bad:
+            self.bad = u >= 1.0 / s.burst
+        else:
+            self.bad = u < s.drop / (1.0 - s.drop) / s.burst
+        return self.bad
+
+    def _delay(self) -> float:
+        s = self.spec
+        d = s.latency_ms
+        if s.jitter_ms:
+            d += self.rng.uniform(-s.jitter_ms, s.jitter_ms)
+        if s.reorder and self.rng.random() < s.reorder:
+            d += s.reorder_ms
+        return max(d, 0.0) / 1000.0
+
+    def offer(self) -> tuple[float, ...]:
+        """One message arrives: the delays (s) of the copies to deliver; () when it is lost."""
+        self.offered += 1
+        self.expected += self.spec.drop
+        if self._lost():
+            self.dropped += 1
+            return ()
+        s = self.spec
+        if not (s.latency_ms or s.jitter_ms or s.reorder or s.duplicate):
+            return (0.0,)  # the common case, without extra draws
+        copies = (self._delay(),)
+        if s.duplicate and self.rng.random() < s.duplicate:
+            self.duplicated += 1
+            copies += (self._delay(),)
+        return copies
+
+
+class Inbound:
+    """All links into one receiver: a default spec plus rules, links made on first use."""
+
+    def __init__(self, receiver: int, seed: int = 0, base: LinkSpec | None = None, rules: list[dict] | None = None):
+        self.receiver = receiver
+        self.seed = seed
+        self.base = base or LinkSpec()
+        self.rules = rules or []
+        self.links: dict[int, Link] = {}
+
+    def configure(self, base: LinkSpec, rules: list[dict], seed: int | None = None) -> None:
+        """New settings; existing links keep their random stream and counters (a mid-run change)."""
+        self.base, self.rules = base, rules
+        if seed is not None and seed != self.seed:
+            self.seed, self.links = seed, {}
+        for s, link in self.links.items():
+            link.spec = resolve(base, rules, s, self.receiver)
+
+    def link(self, sender: int) -> Link:
+        link = self.links.get(sender)
+        if link is None:
+            link = Link(resolve(self.base, self.rules, sender, self.receiver), self.seed, sender, self.receiver)
+            self.links[sender] = link
+        return link
+
+    def stats(self) -> dict:
+        offered = sum(x.offered for x in self.links.values())
+        dropped = sum(x.dropped for x in self.links.values())
+        return {"offered": offered, "dropped": dropped,
+                "expected_drops": sum(x.expected for x in self.links.values()),
+                "duplicated": sum(x.duplicated for x in self.links.values())}

@@ -1,0 +1,282 @@
+"""Scenario files (TOML): what `agentnet launch` runs. The schema is in docs/RUNTIME.md.
+
+`load(path)` reads and checks a file; every bad value raises ScenarioError naming the field, before
+anything starts. Paths in a scenario (model) are taken relative to the working directory, then to
+the scenario file's folder, then to that folder's parent (the repository, for scenarios/*.toml).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from agentnet import wire
+from agentnet.link import LinkSpec, check_rules
+
+FAULT_KINDS = ("kill", "restart", "add", "partition", "heal", "link")
+MODES = ("lockstep", "realtime")
+LINK_FIELDS = tuple(LinkSpec().to_dict())
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot run; the message names the file and the field."""
+
+
+@dataclass
+class Fault:
+    kind: str
+    game: int = 0
+    step: int = 0
+    agent: int | None = None  # kill, restart, add
+    groups: list[list[int]] | None = None  # partition
+    link: dict | None = None  # link: new default link settings (fields of [link])
+    wait: bool = True  # restart/add: pause the game until the agent is up (lockstep reproducibility)
+
+    def to_dict(self) -> dict:
+        d = {"kind": self.kind, "game": self.game, "step": self.step}
+        for k in ("agent", "groups", "link"):
+            if getattr(self, k) is not None:
+                d[k] = getattr(self, k)
+        if self.kind in ("restart", "add"):
+            d["wait"] = self.wait
+        return d
+
+
+@dataclass
+class Scenario:
+    name: str
+    model: Path
+    n: int
+    games: int = 1
+    seed: int = 0
+    first_index: int = 0
+    fov: int | None = None  # default: the model's
+    team: str | None = None  # default: <name>-<pid>, unique per launch
+    agents: list[int] = field(default_factory=list)  # started at launch (default 0..n-1)
+    mode: str = "lockstep"
+    rate_hz: float = 100.0
+    comm_deadline_ms: float = 100.0
+    act_deadline_ms: float = 1000.0
+    max_age: int = 0
+    start_timeout_s: float = 60.0
+    max_steps: int = 1000  # a game's time limit, in steps of dt = 0.01
+    link: LinkSpec = field(default_factory=LinkSpec)
+    links: list[dict] = field(default_factory=list)
+    faults: list[Fault] = field(default_factory=list)
+    sweep_field: str | None = None  # a [link] field swept over sweep_values, one run per value
+    sweep_values: list = field(default_factory=list)
+    description: str = ""
+    source: str | None = None
+
+    def points(self) -> list[tuple[str | None, object, LinkSpec]]:
+        """(field, value, link) for each run: one per sweep value, or the single run."""
+        if not self.sweep_field:
+            return [(None, None, self.link)]
+        return [(self.sweep_field, v, replace(self.link, **{self.sweep_field: v})) for v in self.sweep_values]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "source": self.source, "model": str(self.model), "n": self.n, "games": self.games,
+                "seed": self.seed, "first_index": self.first_index, "fov": self.fov, "agents": self.agents,
+                "mode": self.mode, "rate_hz": self.rate_hz, "comm_deadline_ms": self.comm_deadline_ms,
+                "act_deadline_ms": self.act_deadline_ms, "max_age": self.max_age, "max_steps": self.max_steps,
+                "link": self.link.to_dict(), "links": self.links, "faults": [f.to_dict() for f in self.faults],
+                "sweep": {self.sweep_field: self.sweep_values} if self.sweep_field else None}
+
+
+TOP = {"name": str, "description": str, "model": str, "n": int, "games": int, "seed": int, "first_index": int,
+       "fov": int, "team": str, "agents": (int, list), "mode": str, "rate_hz": (int, float),
+       "comm_deadline_ms": (int, float), "act_deadline_ms": (int, float), "max_age": int,
+       "start_timeout_s": (int, float), "max_steps": int, "link": dict, "links": list, "faults": list, "sweep": dict}
+FAULT_KEYS = {"kind": str, "game": int, "step": int, "agent": int, "groups": list, "link": dict, "wait": bool}
+
+
+def _type(where: str, v, t) -> None:
+    ts = t if isinstance(t, tuple) else (t,)
+    if isinstance(v, bool) and bool not in ts:
+        ok = False
+    else:
+        ok = isinstance(v, ts)
+    if not ok:
+        names = " or ".join({int: "an integer", float: "a number", str: "a string", list: "a list", dict: "a table",
+                             bool: "true/false"}[x] for x in ts)
+        raise ScenarioError(f"{where} must be {names}, got {v!r}")
+
+
+def _resolve_model(model: str, base: Path | None) -> Path:
+    p = Path(model)
+    if p.is_absolute() or base is None:
+        return p
+    for root in (Path.cwd(), base, base.parent):
+        if (root / p).exists():
+            return root / p
+    return p
+
+
+def parse(data: dict, where: str = "scenario", base: Path | None = None, model: str | None = None) -> Scenario:
+    """Check a scenario table (from TOML) and build the Scenario; errors start with `where` (the file).
+    `model` overrides the file's."""
+    def err(msg: str):
+        raise ScenarioError(f"{where}: {msg}")
+
+    try:
+        for k, v in data.items():
+            if k not in TOP:
+                err(f"unknown field {k!r} (known: {', '.join(TOP)})")
+            _type(k, v, TOP[k])
+        if model is not None:
+            data = {**data, "model": model}
+        for k in ("model", "n"):
+            if k not in data:
+                err(f"missing field {k!r}")
+        n = data["n"]
+        if not 1 <= n <= wire.MAX_AGENTS:
+            err(f"n must be in 1..{wire.MAX_AGENTS}, got {n}")
+        for k, lo in (("games", 1), ("seed", 0), ("first_index", 0), ("max_age", 0), ("max_steps", 1)):
+            if k in data and data[k] < lo:
+                err(f"{k} must be >= {lo}, got {data[k]}")
+        for k in ("rate_hz", "comm_deadline_ms", "act_deadline_ms", "start_timeout_s"):
+            if k in data and not data[k] > 0:
+                err(f"{k} must be > 0, got {data[k]}")
+        if "fov" in data and data["fov"] not in (360, 180):
+            err(f"fov must be 360 or 180, got {data['fov']}")
+        if data.get("mode", "lockstep") not in MODES:
+            err(f"mode must be lockstep or realtime, got {data['mode']!r}")
+        if "team" in data:
+            try:
+                wire.check_team(data["team"])
+            except ValueError as e:
+                err(f"team: {e}")
+        agents = data.get("agents", n)
+        if isinstance(agents, int):
+            if not 0 <= agents <= n:
+                err(f"agents must be in 0..n={n}, got {agents}")
+            agents = list(range(agents))
+        elif not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in agents) \
+                or len(set(agents)) != len(agents):
+            err(f"agents must be distinct ids in 0..{n - 1}, got {agents}")
+        try:
+            link = LinkSpec.from_dict(data.get("link", {}), "link")
+            links = check_rules(data.get("links", []), "links")
+        except ValueError as e:
+            err(str(e))
+        for j, r in enumerate(links):
+            for k in ("from", "to"):
+                if any(i >= n for i in r.get(k, [])):
+                    err(f"links[{j}].{k} holds ids outside 0..{n - 1}")
+        games = data.get("games", 1)
+        faults = [_fault(f, j, n, games, err) for j, f in enumerate(data.get("faults", []))]
+        _check_order(faults, set(agents), err)
+        sweep_field, sweep_values = None, []
+        if "sweep" in data:
+            sw = data["sweep"]
+            if len(sw) != 1:
+                err(f"sweep must have exactly one field (one of {', '.join(LINK_FIELDS)}), got {list(sw)}")
+            (sweep_field, sweep_values), = sw.items()
+            if sweep_field not in LINK_FIELDS:
+                err(f"sweep.{sweep_field} is not a link setting (one of {', '.join(LINK_FIELDS)})")
+            if not isinstance(sweep_values, list) or not sweep_values:
+                err(f"sweep.{sweep_field} must be a non-empty list")
+            for j, v in enumerate(sweep_values):
+                try:
+                    replace(link, **{sweep_field: v}).validate(f"sweep.{sweep_field}[{j}]")
+                except ValueError as e:
+                    err(str(e).replace(f".{sweep_field}[{j}].{sweep_field}", f".{sweep_field}[{j}]"))
+            if faults:
+                err("faults cannot be combined with a sweep (each sweep point reuses the same agent processes)")
+    except ScenarioError:
+        raise
+    except (TypeError, ValueError) as e:  # anything not caught above still names the file
+        err(str(e))
+    return Scenario(
+        name=data.get("name", Path(where).stem), model=_resolve_model(data["model"], base), n=n, games=games,
+        seed=data.get("seed", 0), first_index=data.get("first_index", 0), fov=data.get("fov"),
+        team=data.get("team"), agents=agents, mode=data.get("mode", "lockstep"),
+        rate_hz=float(data.get("rate_hz", 100.0)), comm_deadline_ms=float(data.get("comm_deadline_ms", 100.0)),
+        act_deadline_ms=float(data.get("act_deadline_ms", 1000.0)), max_age=data.get("max_age", 0),
+        start_timeout_s=float(data.get("start_timeout_s", 60.0)), max_steps=data.get("max_steps", 1000), link=link,
+        links=links, faults=faults,
+        sweep_field=sweep_field, sweep_values=sweep_values, description=data.get("description", ""),
+    )
+
+
+def _fault(f, j: int, n: int, games: int, err) -> Fault:
+    w = f"faults[{j}]"
+    if not isinstance(f, dict):
+        err(f"{w} must be a table")
+    for k, v in f.items():
+        if k not in FAULT_KEYS:
+            err(f"{w}: unknown field {k!r} (known: {', '.join(FAULT_KEYS)})")
+        try:
+            _type(f"{w}.{k}", v, FAULT_KEYS[k])
+        except ScenarioError as e:
+            err(str(e))
+    kind = f.get("kind")
+    if kind not in FAULT_KINDS:
+        err(f"{w}.kind must be one of {', '.join(FAULT_KINDS)}, got {kind!r}")
+    if not 0 <= f.get("game", 0) < games:
+        err(f"{w}.game must be in 0..games-1 = {games - 1}, got {f.get('game')}")
+    if f.get("step", 0) < 0:
+        err(f"{w}.step must be >= 0, got {f.get('step')}")
+    need = {"kill": "agent", "restart": "agent", "add": "agent", "partition": "groups", "link": "link"}.get(kind)
+    if need and need not in f:
+        err(f"{w}: a {kind} fault needs '{need}'")
+    extra = [k for k in ("agent", "groups", "link") if k in f and k != need]
+    if extra:
+        err(f"{w}: a {kind} fault takes no {', '.join(repr(k) for k in extra)}")
+    if "agent" in f and not 0 <= f["agent"] < n:
+        err(f"{w}.agent must be in 0..{n - 1}, got {f['agent']}")
+    if "groups" in f:
+        g = f["groups"]
+        flat = [i for grp in g if isinstance(grp, list) for i in grp]
+        if len(g) < 2 or not all(isinstance(grp, list) and grp for grp in g) \
+                or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in flat) \
+                or len(set(flat)) != len(flat):
+            err(f"{w}.groups must be two or more disjoint, non-empty lists of ids in 0..{n - 1}")
+    if "link" in f:
+        try:
+            LinkSpec.from_dict(f["link"], f"{w}.link")
+        except ValueError as e:
+            err(str(e))
+    return Fault(kind, f.get("game", 0), f.get("step", 0), f.get("agent"), f.get("groups"), f.get("link"),
+                 f.get("wait", True))
+
+
+def _check_order(faults: list[Fault], started: set[int], err) -> None:
+    """Process faults must make sense in time order: kill a running agent, restart a killed one,
+    add one never started."""
+    running, ever = set(started), set(started)
+    for j, f in sorted(enumerate(faults), key=lambda jf: (jf[1].game, jf[1].step, jf[0])):
+        w = f"faults[{j}] ({f.kind} agent {f.agent} at game {f.game} step {f.step})"
+        if f.kind == "kill":
+            if f.agent not in running:
+                err(f"{w}: that agent is not running then")
+            running.discard(f.agent)
+        elif f.kind == "restart":
+            if f.agent not in ever or f.agent in running:
+                err(f"{w}: only a killed agent can be restarted (use 'add' for a new one)")
+            running.add(f.agent)
+        elif f.kind == "add":
+            if f.agent in ever:
+                err(f"{w}: that agent was already started (use 'restart' after a kill)")
+            running.add(f.agent)
+            ever.add(f.agent)
+
+
+def load(path: str | Path, model: str | None = None) -> Scenario:
+    """Read and check a scenario file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    sc = parse(data, str(path), path.resolve().parent, model)
+    sc.source = str(path)
+    return sc
+
+
+def partition_rules(groups: list[list[int]]) -> list[dict]:
+    """Link rules for a partition: drop 1.0 between every two groups."""
+    return [{"from": a, "to": b, "drop": 1.0} for a in groups for b in groups if a is not b]

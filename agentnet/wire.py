@@ -1,0 +1,215 @@
+"""What travels on the wire (DESIGN.md section 6): key expressions and message formats.
+
+msgpack only, no heavy imports, so a monitor or a test can read the traffic with nothing else.
+All keys live under agentnet/<team>/:
+
+    obs/<id>    sim -> agent   [tick, game, alive, roster, ctl_seq, own, intr]
+    msg/<id>    agent -> team  [tick, message]                  message: the w bytes of psi, unpadded
+    act/<id>    agent -> sim   [tick, action, peers] or [tick, None, peers, info]   (status / report)
+    ctl         sim -> all     {"type": ..., "seq": ...}         state, start, out, end, shutdown
+    alive/<id>  liveliness token of agent <id>
+
+`tick` counts simulator steps over the whole run (it does not restart with each game), so a step
+from the past is recognizable in any game. `roster` and `peers` are bit masks of agent ids (bit i =
+agent i): the defenders still in play, and the teammates an agent hears alive. `own` is the agent's
+(x, y) and `intr` the (x, y) of each intruder it observes, as little-endian float32 bytes (8 per
+point). Inbound data is untrusted: every unpack_* raises WireError with a short reason that the
+receiver counts.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import msgpack
+
+MAX_AGENTS = 64  # ids 0..63 fit the roster/peers bit masks
+MAX_WIDTH = 7
+MAX_INTRUDERS = 64
+MAX_MSG_BYTES = 32  # a msg/<id> payload: w + a few bytes of framing
+MAX_OBS_BYTES = 64 + 8 * (MAX_INTRUDERS + 1)
+MAX_ACT_BYTES = 4096  # reports carry a small stats map
+MAX_CTL_BYTES = 65536
+ACTIONS = (-1, 0, 1)
+
+_TEAM = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+
+
+class WireError(ValueError):
+    """An inbound payload that is dropped. `reason` is the counter it lands in."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def check_team(team: str) -> str:
+    if not isinstance(team, str) or not _TEAM.fullmatch(team):
+        raise ValueError(f"team name must be 1-64 characters of letters, digits, '_', '-', '.'; got {team!r}")
+    return team
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one team."""
+
+    team: str
+
+    def __post_init__(self):
+        check_team(self.team)
+
+    @property
+    def root(self) -> str:
+        return f"agentnet/{self.team}"
+
+    def obs(self, i: int | str) -> str:
+        return f"{self.root}/obs/{i}"
+
+    def msg(self, i: int | str) -> str:
+        return f"{self.root}/msg/{i}"
+
+    def act(self, i: int | str) -> str:
+        return f"{self.root}/act/{i}"
+
+    def alive(self, i: int | str) -> str:
+        return f"{self.root}/alive/{i}"
+
+    @property
+    def ctl(self) -> str:
+        return f"{self.root}/ctl"
+
+    @property
+    def all(self) -> str:
+        return f"{self.root}/**"
+
+
+def parse_id(key: str) -> int:
+    """The agent id at the end of a key such as agentnet/T/msg/3; WireError('unknown_id') otherwise."""
+    tail = key.rsplit("/", 1)[-1]
+    if not tail.isdigit() or len(tail) > 2 or (len(tail) > 1 and tail[0] == "0"):
+        raise WireError("unknown_id", f"key {key!r}")
+    i = int(tail)
+    if i >= MAX_AGENTS:
+        raise WireError("unknown_id", f"key {key!r}")
+    return i
+
+
+def _unpack(payload: bytes, limit: int):
+    if len(payload) > limit:
+        raise WireError("oversized", f"{len(payload)} bytes > {limit}")
+    try:
+        return msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=limit, max_str_len=limit,
+                               max_array_len=256, max_map_len=256, max_ext_len=0)
+    except Exception as e:  # msgpack raises several types on garbage
+        raise WireError("malformed", type(e).__name__) from None
+
+
+def _is_int(x) -> bool:
+    return type(x) is int
+
+
+def mask(ids) -> int:
+    """Bit mask of agent ids."""
+    m = 0
+    for i in ids:
+        m |= 1 << int(i)
+    return m
+
+
+def ids(m: int) -> list[int]:
+    """Agent ids in a bit mask."""
+    return [i for i in range(MAX_AGENTS) if m >> i & 1]
+
+
+# msg/<id> -------------------------------------------------------------------------------------------
+
+def pack_msg(tick: int, message: bytes) -> bytes:
+    return msgpack.packb([tick, message])
+
+
+def unpack_msg(payload: bytes, width: int) -> tuple[int, bytes]:
+    m = _unpack(payload, MAX_MSG_BYTES)
+    if type(m) is not list or len(m) != 2 or not _is_int(m[0]) or m[0] < 0 or type(m[1]) is not bytes:
+        raise WireError("malformed", "msg is not [tick, bytes]")
+    if len(m[1]) != width:
+        raise WireError("width", f"{len(m[1])} bytes, expected {width}")
+    return m[0], m[1]
+
+
+# obs/<id> -------------------------------------------------------------------------------------------
+
+class Obs(NamedTuple):
+    tick: int
+    game: int
+    alive: bool
+    roster: int  # bit mask of the agents in play
+    ctl_seq: int  # the ctl state snapshot this observation needs
+    own: bytes  # 8 bytes: x, y as float32 LE
+    intr: bytes  # 8 bytes per observed intruder
+
+
+def pack_obs(tick: int, game: int, alive: bool, roster: int, ctl_seq: int, own: bytes, intr: bytes) -> bytes:
+    return msgpack.packb([tick, game, alive, roster, ctl_seq, own, intr])
+
+
+def unpack_obs(payload: bytes) -> Obs:
+    m = _unpack(payload, MAX_OBS_BYTES)
+    if type(m) is not list or len(m) != 7:
+        raise WireError("malformed", "obs is not a 7-element array")
+    tick, game, alive, roster, ctl_seq, own, intr = m
+    if not (_is_int(tick) and tick >= 0 and _is_int(game) and game >= 0 and type(alive) is bool
+            and _is_int(roster) and 0 <= roster < 1 << MAX_AGENTS and _is_int(ctl_seq) and ctl_seq >= 0
+            and type(own) is bytes and len(own) == 8 and type(intr) is bytes and len(intr) % 8 == 0
+            and len(intr) <= 8 * MAX_INTRUDERS):
+        raise WireError("malformed", "obs fields")
+    return Obs(tick, game, alive, roster, ctl_seq, own, intr)
+
+
+def points(b: bytes) -> list[tuple[float, float]]:
+    """float32 LE bytes -> [(x, y), ...] (for monitors; the agent uses numpy)."""
+    v = struct.unpack(f"<{len(b) // 4}f", b)
+    return list(zip(v[0::2], v[1::2], strict=True))
+
+
+# act/<id> -------------------------------------------------------------------------------------------
+
+class Act(NamedTuple):
+    tick: int  # -1 for a status before the first observation
+    action: int | None  # None: a status or a report, not an action
+    peers: int  # bit mask of the teammates this agent hears alive
+    info: dict | None  # status: model facts; report: counters
+
+
+def pack_act(tick: int, action: int | None, peers: int, info: dict | None = None) -> bytes:
+    return msgpack.packb([tick, action, peers] if info is None else [tick, action, peers, info])
+
+
+def unpack_act(payload: bytes) -> Act:
+    m = _unpack(payload, MAX_ACT_BYTES)
+    if type(m) is not list or len(m) not in (3, 4):
+        raise WireError("malformed", "act is not [tick, action, peers(, info)]")
+    tick, action, peers = m[0], m[1], m[2]
+    info = m[3] if len(m) == 4 else None
+    if not (_is_int(tick) and tick >= -1 and (action is None or (_is_int(action) and action in ACTIONS))
+            and _is_int(peers) and 0 <= peers < 1 << MAX_AGENTS and (info is None or type(info) is dict)):
+        raise WireError("malformed", "act fields")
+    return Act(tick, action, peers, info)
+
+
+# ctl ------------------------------------------------------------------------------------------------
+
+CTL_TYPES = ("state", "start", "out", "end", "shutdown")
+
+
+def pack_ctl(kind: str, seq: int, **fields) -> bytes:
+    return msgpack.packb({"type": kind, "seq": seq, **fields})
+
+
+def unpack_ctl(payload: bytes) -> dict:
+    m = _unpack(payload, MAX_CTL_BYTES)
+    if type(m) is not dict or m.get("type") not in CTL_TYPES or not _is_int(m.get("seq")):
+        raise WireError("malformed", "ctl is not a {type, seq, ...} map")
+    return m

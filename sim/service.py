@@ -1,0 +1,414 @@
+"""The simulator service (DESIGN.md sections 6-7): seeded games played with agent processes over Zenoh.
+
+Plays game i of size n under seed S (sim.game.initial_states, the same games as trainer eval), one
+game at a time. Each tick it publishes every defender in play its observation (exactly
+sim.observe.observe, as float32) on obs/<id>, collects act/<id> (a missing action is hold), steps the
+game and tells consumed defenders they are out (ctl). Liveliness shows deaths and joins. It measures
+steps/s and per-step latency, gathers the agents' message counters, and returns the results dict of
+DESIGN.md section 7 with the expert's captures on the same games beside the team's.
+
+Modes: lockstep (wait for every live agent's action, up to a deadline; reproducible) and realtime
+(step at a fixed rate with whatever actions arrived).
+
+The only sim module that imports zenoh and agentnet.wire; the caller opens the session
+(agentnet.zconf), so the service itself has no network settings.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from agentnet import wire
+from sim.game import DT, MAX_TIME, initial_states, step
+from sim.observe import check_fov, observe
+from sim.rollout import rollout
+
+log = logging.getLogger("agentnet.sim")
+
+MODES = ("lockstep", "realtime")
+STATE_EVERY_S = 0.5  # while waiting for agents, the ctl snapshot is re-sent this often
+
+
+@dataclass
+class SimConfig:
+    team: str
+    n: int
+    games: int = 1
+    seed: int = 0
+    fov: int = 360
+    first_index: int = 0
+    mode: str = "lockstep"
+    rate_hz: float = 100.0  # realtime
+    start_timeout_s: float = 60.0
+    comm_deadline_ms: float = 100.0  # sent to agents
+    act_deadline_ms: float = 1000.0  # lockstep: how long to wait for actions
+    max_age: int = 0  # sent to agents: realtime freshness (ticks)
+    link: dict = field(default_factory=dict)  # default link settings for the agents, LinkSpec fields
+    links: list = field(default_factory=list)  # per-link rules
+    link_seed: int | None = None  # default: seed
+    expect: list[int] | None = None  # agents to wait for before the first game (default 0..n-1)
+    max_steps: int = int(round(MAX_TIME / DT))  # the time limit of a game, in steps
+    record: bool = False  # keep the trajectory (phi, d_alive, p, i_alive) for plots
+    shutdown: bool = True  # tell the agents to exit at the end
+    run_id: str | None = None
+
+    def validate(self) -> SimConfig:
+        check_fov(self.fov)
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be lockstep or realtime, got {self.mode!r}")
+        if not 1 <= self.n <= wire.MAX_AGENTS:
+            raise ValueError(f"n must be in 1..{wire.MAX_AGENTS}, got {self.n}")
+        if self.games < 1 or self.seed < 0 or self.first_index < 0:
+            raise ValueError("games must be >= 1, seed and first_index >= 0")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if not self.rate_hz > 0 or not self.start_timeout_s > 0 or not self.act_deadline_ms > 0:
+            raise ValueError("rate_hz, start_timeout_s and act_deadline_ms must be > 0")
+        if any(not 0 <= i < self.n for i in self.expect or []):
+            raise ValueError(f"expect holds ids outside 0..{self.n - 1}")
+        return self
+
+
+class SimService:
+    """One run of `games` games with the agents of `team`. Use `run()` once."""
+
+    def __init__(self, session: zenoh.Session, cfg: SimConfig,
+                 on_step: Callable[[SimService, int, int], None] | None = None,
+                 progress: Callable[[int, int], None] | None = None):
+        self.z = session
+        self.cfg = cfg.validate()
+        self.keys = wire.Keys(cfg.team)
+        self.on_step = on_step  # called before each step's observations: (service, game, step)
+        self.progress = progress  # called after each game: (games done, games)
+        self.run_id = cfg.run_id or f"{cfg.team}-{time.time_ns()}"
+        self.cv = threading.Condition()
+        self.alive: set[int] = set()
+        self.peers: dict[int, int] = {}
+        self.info: dict[int, dict] = {}  # agent -> latest status (model facts)
+        self.synced: dict[int, str] = {}  # live agent -> run id of the snapshot it acknowledged
+        self.reports: dict[int, dict] = {}  # agent -> latest report (counters of this run)
+        self.acts: dict[int, int] = {}
+        self.awaited: set[int] = set()
+        self.tick = -1
+        self.seq = 0
+        self.ctl_seq = 0  # seq of the latest state snapshot
+        self.drops: Counter = Counter()
+        self.events: list[dict] = []
+        self.faults: list[dict] = []
+        self.need_state = False
+        self.game = -1
+        self.game_step = 0
+        self.link = dict(cfg.link)
+        self.links = list(cfg.links)
+
+    # Zenoh callbacks (network thread): decode, update, notify; never block -----------------------------
+
+    def _on_act(self, s: zenoh.Sample) -> None:
+        try:
+            i = wire.parse_id(str(s.key_expr))
+            a = wire.unpack_act(s.payload.to_bytes())
+            if i >= self.cfg.n:
+                raise wire.WireError("unknown_id", str(s.key_expr))
+        except wire.WireError as e:
+            with self.cv:
+                self.drops[e.reason] += 1
+            return
+        with self.cv:
+            self.peers[i] = a.peers
+            if a.info is not None:
+                if "sent" in a.info:
+                    if a.info.get("run") == self.run_id:
+                        self.reports[i] = a.info
+                else:
+                    self.info[i] = a.info
+                    self.synced[i] = a.info.get("run")
+                self.cv.notify_all()
+            if a.action is None:
+                return
+            if a.tick != self.tick or i not in self.awaited:
+                self.drops["late_act" if a.tick < self.tick else "unexpected_act"] += 1
+            elif i in self.acts:
+                self.drops["duplicate_act"] += 1
+            else:
+                self.acts[i] = a.action
+                if len(self.acts) >= len(self.awaited):
+                    self.cv.notify_all()
+
+    def _on_alive(self, s: zenoh.Sample) -> None:
+        try:
+            i = wire.parse_id(str(s.key_expr))
+        except wire.WireError as e:
+            with self.cv:
+                self.drops[e.reason] += 1
+            return
+        up = s.kind == zenoh.SampleKind.PUT
+        with self.cv:
+            if up:
+                self.alive.add(i)
+                self.need_state = True  # a (re)joining agent needs the current snapshot
+            else:
+                self.alive.discard(i)
+                self.awaited.discard(i)
+                self.synced.pop(i, None)
+            self.events.append({"agent": i, "event": "join" if up else "leave", "tick": self.tick,
+                                "game": self.game, "step": self.game_step})
+            self.cv.notify_all()
+        log.info("agent %d %s (tick %d)", i, "joined" if up else "left", self.tick)
+
+    # ctl ------------------------------------------------------------------------------------------------
+
+    def _ctl(self, kind: str, **fields) -> int:
+        self.seq += 1
+        self.z.put(self.keys.ctl, wire.pack_ctl(kind, self.seq, **fields), express=True)
+        return self.seq
+
+    def publish_state(self) -> None:
+        """Send the full snapshot (protocol + links); observations name the snapshot they need."""
+        c = self.cfg
+        self.need_state = False
+        self.ctl_seq = self._ctl("state", run=self.run_id, mode=c.mode, comm_deadline_ms=c.comm_deadline_ms,
+                                 max_age=c.max_age, link=self.link, links=self.links,
+                                 link_seed=c.seed if c.link_seed is None else c.link_seed)
+
+    def set_links(self, link: dict | None = None, links: list | None = None) -> None:
+        """Change the agents' link settings from the next tick on (a fault)."""
+        if link is not None:
+            self.link = dict(link)
+        if links is not None:
+            self.links = list(links)
+        self.publish_state()
+
+    def record_fault(self, fault: dict) -> None:
+        self.faults.append({**fault, "applied_tick": self.tick + 1, "applied_game": self.game,
+                            "applied_step": self.game_step})
+
+    def ready(self, ids) -> bool:
+        """All `ids` alive with the current snapshot, and every live agent hears every other."""
+        with self.cv:
+            return self._ready(set(ids))
+
+    def _ready(self, ids: set[int]) -> bool:
+        if not ids <= self.alive or any(self.synced.get(i) != self.run_id for i in ids):
+            return False
+        everyone = self.alive & set(range(self.cfg.n))
+        return all(wire.mask(everyone - {a}) & ~self.peers.get(a, 0) == 0 for a in everyone)
+
+    def wait_ready(self, ids, timeout: float) -> bool:
+        ids = set(ids)
+        end = time.monotonic() + timeout
+        next_state = 0.0
+        while True:
+            now = time.monotonic()
+            if now >= next_state or self.need_state:
+                self.publish_state()
+                next_state = now + STATE_EVERY_S
+            with self.cv:
+                if self._ready(ids):
+                    return True
+                if now >= end:
+                    return False
+                self.cv.wait(min(end, next_state) - now)
+
+    # The run -----------------------------------------------------------------------------------------------
+
+    def run(self) -> dict:
+        c, k = self.cfg, self.keys
+        cb = zenoh.handlers.Callback
+        subs = [z_sub for z_sub in (
+            self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
+            self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
+        )]
+        pubs = [self.z.declare_publisher(k.obs(i), express=True) for i in range(c.n)]
+        try:
+            return self._run(pubs)
+        finally:
+            for s in subs + pubs:
+                s.undeclare()
+
+    def _run(self, pubs) -> dict:
+        c = self.cfg
+        expect = set(range(c.n) if c.expect is None else c.expect)
+        t_start = time.monotonic()
+        if not self.wait_ready(expect, c.start_timeout_s):
+            with self.cv:
+                missing = sorted(expect - self.alive)
+                unsynced = sorted(i for i in expect & self.alive if self.synced.get(i) != self.run_id)
+            if not self.alive:
+                raise TimeoutError(f"no agent of team {c.team} came alive within {c.start_timeout_s:g} s")
+            log.warning("start timeout: missing agents %s, not synced %s; starting anyway", missing, unsynced)
+            self.events.append({"event": "start_timeout", "missing": missing, "unsynced": unsynced})
+        startup_s = time.monotonic() - t_start
+        indices = list(range(c.first_index, c.first_index + c.games))
+        per_game, lat, traj = [], [], []
+        steps_total, play_s = 0, 0.0
+        max_steps = c.max_steps
+        for g, index in enumerate(indices):
+            state = initial_states(c.n, c.seed, [index])
+            self.game, self.game_step = g, 0
+            self._ctl("start", game=g, index=index, n=c.n)
+            frames = [self._frame(state)] if c.record else None
+            t0 = time.monotonic()
+            steps = 0
+            while steps < max_steps and not state.done[0]:
+                self.game_step = steps
+                if self.on_step is not None:
+                    self.on_step(self, g, steps)
+                if self.need_state:
+                    self.publish_state()
+                lat.append(self._tick(state, pubs))
+                steps += 1
+                if c.record:
+                    frames.append(self._frame(state))
+            play_s += time.monotonic() - t0
+            steps_total += steps
+            per_game.append({"index": index, "policy": int(state.captures[0]), "breaches": int(state.breaches[0]),
+                             "steps": steps})
+            if c.record:
+                traj.append(frames)
+            self._ctl("end", game=g)
+            if self.progress is not None:
+                self.progress(g + 1, c.games)
+        self._collect_reports()
+        if c.shutdown:
+            self._ctl("shutdown")
+        expert = rollout(c.n, c.seed, indices=indices, policy="expert", max_time=c.max_steps * DT).captures
+        for pg, e in zip(per_game, expert, strict=True):
+            pg["expert"] = int(e)
+        out = self._results(per_game, lat, steps_total, play_s, startup_s)
+        if c.record:
+            out["traj"] = _stack(traj)
+        return out
+
+    def _frame(self, state) -> tuple:
+        return (state.phi[0].copy(), state.d_alive[0].copy(), state.p[0].copy(), state.i_alive[0].copy())
+
+    def _tick(self, state, pubs) -> float:
+        """Publish observations, gather actions, step. Returns the step latency (s)."""
+        c = self.cfg
+        ob = observe(state.phi, state.d_alive, state.p, state.i_alive, c.fov)
+        in_play = np.flatnonzero(state.d_alive[0])
+        roster = wire.mask(in_play)
+        own = ob.own[0].astype("<f4")
+        intr = ob.intr[0].astype("<f4")
+        seen = ob.intr_mask[0]
+        with self.cv:
+            self.tick += 1
+            self.acts = {}
+            self.awaited = set(in_play.tolist()) & self.alive
+        tick = self.tick
+        t0 = time.monotonic()
+        for i in in_play:
+            pubs[i].put(wire.pack_obs(tick, self.game, True, roster, self.ctl_seq, own[i].tobytes(),
+                                      intr[i][seen[i]].tobytes()))
+        if c.mode == "lockstep":
+            end = t0 + c.act_deadline_ms / 1000.0
+            with self.cv:
+                self.cv.wait_for(lambda: len(self.acts) >= len(self.awaited), timeout=end - t0)
+                latency = time.monotonic() - t0
+        else:
+            end = t0 + 1.0 / c.rate_hz
+            with self.cv:
+                self.cv.wait_for(lambda: len(self.acts) >= len(self.awaited), timeout=end - t0)
+                latency = time.monotonic() - t0
+            pause = end - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+        with self.cv:
+            acts = dict(self.acts)
+            missing = self.awaited - set(acts)
+            self.awaited = set()
+        if missing:
+            self.drops["missing_act"] += len(missing)
+            log.debug("tick %d: no action from %s (hold)", tick, sorted(missing))
+        a = np.zeros((1, c.n), np.int64)
+        for i, v in acts.items():
+            a[0, i] = v
+        before = state.d_alive[0].copy()
+        step(state, a)
+        out = np.flatnonzero(before & ~state.d_alive[0])
+        if out.size:
+            self._ctl("out", ids=out.tolist(), tick=tick)
+        return latency
+
+    def _collect_reports(self, timeout: float = 2.0) -> None:
+        """Agents answer ctl end with their counters; wait for the live ones' last answers."""
+        end = time.monotonic() + timeout
+        with self.cv:
+            self.cv.wait_for(lambda: all(self.reports.get(i, {}).get("acted", -1) >= 0 for i in self.alive),
+                             timeout=end - time.monotonic())
+
+    def _results(self, per_game, lat, steps_total, play_s, startup_s) -> dict:
+        c = self.cfg
+        reps = self.reports
+        tot = Counter()
+        drops = Counter(self.drops)
+        for r in reps.values():
+            for key in ("sent", "sent_bytes", "delivered", "link_offered", "link_dropped", "link_duplicated"):
+                tot[key] += int(r.get(key, 0))
+            tot["link_expected_drops"] += float(r.get("link_expected_drops", 0.0))
+            drops.update({k: int(v) for k, v in r.get("drops", {}).items()})
+        infos = list(self.info.values())
+        models = sorted({str(i.get("model")) for i in infos})
+        widths = sorted({int(i.get("width", -1)) for i in infos})
+        fovs = sorted({int(i.get("fov", -1)) for i in infos})
+        if fovs and fovs != [c.fov]:
+            log.warning("agents' models were trained with fov %s but the simulator observes with fov %d", fovs, c.fov)
+        exp = np.array([g["expert"] for g in per_game], float)
+        pol = np.array([g["policy"] for g in per_game], float)
+        lat_ms = np.asarray(lat) * 1000.0 if lat else np.zeros(1)
+        offered = tot["link_offered"]
+        malformed_reasons = ("malformed", "oversized", "width", "unknown_id", "own_id")
+        width = widths[0] if len(widths) == 1 else widths
+        return {
+            "model": models[0] if len(models) == 1 else models,
+            "fov": c.fov,
+            "width": width,
+            "drop": float(self.cfg.link.get("drop", 0.0)),
+            "seed": c.seed,
+            "team": c.team,
+            "mode": c.mode,
+            "rate_hz": c.rate_hz if c.mode == "realtime" else None,
+            "results": [{
+                "n": c.n, "games": len(per_game), "expert_captures": float(exp.mean()),
+                "policy_captures": float(pol.mean()),
+                "ratio": float(pol.sum() / exp.sum()) if exp.sum() else None, "per_game": per_game,
+            }],
+            "steps": steps_total,
+            "steps_per_s": steps_total / play_s if play_s > 0 else None,
+            "p50_ms": float(np.percentile(lat_ms, 50)),
+            "p99_ms": float(np.percentile(lat_ms, 99)),
+            "startup_s": startup_s,
+            "msgs_sent": tot["sent"],
+            "msgs_delivered": tot["delivered"],
+            "bytes_per_msg": tot["sent_bytes"] / tot["sent"] if tot["sent"] else None,
+            "malformed": sum(drops[r] for r in malformed_reasons),
+            "drops": dict(sorted(drops.items())),
+            "link": {
+                "configured": self.cfg.link, "rules": self.cfg.links,
+                "offered": offered, "dropped": tot["link_dropped"], "duplicated": tot["link_duplicated"],
+                "configured_drop_rate": tot["link_expected_drops"] / offered if offered else None,
+                "measured_drop_rate": tot["link_dropped"] / offered if offered else None,
+            },
+            "faults": self.faults,
+            "events": self.events,
+            "agents": {str(i): reps[i] for i in sorted(reps)},
+        }
+
+
+def _stack(games: list[list[tuple]]) -> dict:
+    """Per-game frame lists -> phi (T+1, G, N), d_alive, p (T+1, G, M, 2), i_alive; short games hold
+    their last frame."""
+    T = max(len(f) for f in games)
+    out = {}
+    for j, name in enumerate(("phi", "d_alive", "p", "i_alive")):
+        cols = [np.stack([fr[j] for fr in f] + [f[-1][j]] * (T - len(f))) for f in games]
+        out[name] = np.stack(cols, 1)
+    return out
