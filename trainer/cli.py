@@ -27,6 +27,7 @@ def train(
     dagger_games: int = typer.Option(24, help="Games per team size in each DAgger round."),
     iters: int = typer.Option(12_000, help="Optimizer steps."),
     batch: int = typer.Option(256, help="States per step."),
+    groups: int = typer.Option(4, help="Team sizes mixed in one step (the batch is split between them)."),
     lr: float = typer.Option(1e-3, help="Adam learning rate (cosine decay to 5%)."),
     hidden: int = typer.Option(128, help="Hidden layer size of every module."),
     layers: int = typer.Option(3, help="Layers per module."),
@@ -48,7 +49,7 @@ def train(
     from trainer.train import train as run
 
     cfg = TrainConfig(fov=fov, width=width, comm_dropout=comm_dropout, dagger=dagger,
-                      dagger_games=dagger_games, iters=iters, batch=batch,
+                      dagger_games=dagger_games, iters=iters, batch=batch, groups=groups,
                       lr=lr, seed=seed, hidden=hidden, layers=layers, feat=feat, body_frame=not paper_perception,
                       msg_norm=msg_norm, msg_l1=msg_l1, msg_l2=msg_l2, n_max=n_max,
                       probe_every=probe_every)

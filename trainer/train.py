@@ -37,6 +37,7 @@ class TrainConfig:
     pool_frac: float = 0.5  # share of batches drawn from on-policy states once there are some
     iters: int = 12_000
     batch: int = 256  # states per step (each with N agents)
+    groups: int = 4  # team sizes mixed in one step
     lr: float = 1e-3
     seed: int = 0
     hidden: int = 128
@@ -65,7 +66,10 @@ def check(cfg: TrainConfig) -> None:
         problems.append(f"--width must be 0..7, got {cfg.width}")
     if not 0 <= cfg.comm_dropout < 1:
         problems.append(f"--comm-dropout must be in [0, 1), got {cfg.comm_dropout}")
-    for name in ("dagger", "dagger_games", "iters", "batch", "hidden", "layers", "feat", "n_max", "ckpt_every"):
+    if cfg.batch < cfg.groups:
+        problems.append(f"--batch must be >= --groups ({cfg.groups}), got {cfg.batch}")
+    for name in ("dagger", "dagger_games", "iters", "batch", "groups", "hidden", "layers", "feat", "n_max",
+                 "ckpt_every"):
         v = getattr(cfg, name)
         if v < (0 if name == "dagger" else 1):
             problems.append(f"--{name.replace('_', '-')} must be >= {0 if name == 'dagger' else 1}, got {v}")
@@ -120,10 +124,13 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iters, eta_min=cfg.lr * 0.05)
     pool = Pool()
     start, elapsed = 0, 0.0
+    ema_loss, ema_acc = None, None
     ckpt = out / "ckpt.pt"
     if resume and ckpt.exists():
         st = torch.load(ckpt, weights_only=False)
-        if st["cfg"] != asdict(cfg):
+        saved, now, default = st["cfg"], asdict(cfg), asdict(TrainConfig())
+        # Options added since the checkpoint was written count as their defaults.
+        if any(saved.get(k, default[k]) != v for k, v in now.items()) or set(saved) - set(now):
             raise ValueError(f"{ckpt} was made with a different configuration; use a new --out or --no-resume")
         net.load_state_dict(st["net"])
         opt.load_state_dict(st["opt"])
@@ -132,16 +139,17 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
         rng.bit_generator.state = st["rng"]
         torch.set_rng_state(st["torch_rng"])
         start, elapsed = st["it"], st["elapsed"]
+        ema_loss, ema_acc = st.get("ema", (None, None))
     weights = size_weights(cfg.n_max, cfg.size_bias)
     dagger_at = {int(cfg.iters * (k + 1) / (cfg.dagger + 1)): k for k in range(cfg.dagger)}
     log = open(out / "log.jsonl", "a")
     t0 = time.perf_counter() - elapsed
-    ema_loss, ema_acc = None, None
 
     def save(it: int) -> None:
         torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
                     "pool": pool.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "it": it, "elapsed": time.perf_counter() - t0, "cfg": asdict(cfg)}, ckpt.with_suffix(".tmp"))
+                    "it": it, "elapsed": time.perf_counter() - t0, "cfg": asdict(cfg),
+                    "ema": (ema_loss, ema_acc)}, ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -157,25 +165,33 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 added = collect(net, cfg, dagger_at[it], pool, weights)
                 log.write(json.dumps({"it": it, "dagger_round": dagger_at[it], "added": added,
                                       "pool": len(pool)}) + "\n")
-            if len(pool) and rng.random() < cfg.pool_frac:
-                states = pool.sample(rng, cfg.batch, {n: weights[n - 1] for n in range(1, cfg.n_max + 1)})
-            else:
-                N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
-                states = random_states(rng, cfg.batch, N, M)
-            b = label(*states, cfg.fov)
-            logits = net(b.own, b.intr, b.intr_mask, b.agent_mask, cfg.comm_dropout)
-            m = b.employed
-            if not m.any():
+            # A step mixes `groups` sizes: one size per step makes the gradient swing between sizes.
+            logit_parts, label_parts, msgs = [], [], []
+            for _ in range(cfg.groups):
+                if len(pool) and rng.random() < cfg.pool_frac:
+                    states = pool.sample(rng, cfg.batch // cfg.groups,
+                                         {n: weights[n - 1] for n in range(1, cfg.n_max + 1)})
+                else:
+                    N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
+                    states = random_states(rng, cfg.batch // cfg.groups, N, M)
+                b = label(*states, cfg.fov)
+                lg = net(b.own, b.intr, b.intr_mask, b.agent_mask, cfg.comm_dropout)
+                logit_parts.append(lg[b.employed])
+                label_parts.append(b.label[b.employed])
+                if cfg.msg_l1 or cfg.msg_l2:
+                    msgs.append(net.encode(net.perceive(b.own, b.intr, b.intr_mask))[b.agent_mask])
+            logits, labels = torch.cat(logit_parts), torch.cat(label_parts)
+            if len(labels) == 0:
                 continue
-            loss = F.cross_entropy(logits[m], b.label[m])
-            if cfg.msg_l1 or cfg.msg_l2:
-                msg = net.encode(net.perceive(b.own, b.intr, b.intr_mask))
+            loss = F.cross_entropy(logits, labels)  # every employed defender weighs the same
+            if msgs:
+                msg = torch.cat(msgs)
                 loss = loss + cfg.msg_l1 * msg.abs().mean() + cfg.msg_l2 * (msg**2).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
-            acc = (logits[m].argmax(-1) == b.label[m]).float().mean().item()
+            acc = (logits.argmax(-1) == labels).float().mean().item()
             ema_loss = loss.item() if ema_loss is None else 0.98 * ema_loss + 0.02 * loss.item()
             ema_acc = acc if ema_acc is None else 0.98 * ema_acc + 0.02 * acc
             prog.update(task, advance=1, info=f"loss {ema_loss:.3f} acc {ema_acc:.3f}")
