@@ -100,8 +100,11 @@ def main() -> None:
                     "loadavg_1m_start_end": [round(load0, 2), round(os.getloadavg()[0], 2)]},
         "expert_labels_9v9": {
             "states": args.states, "chunk": args.chunk, "repeats": args.repeats,
-            "batched_labels_per_s": round(args.states / tb),
-            "loop_labels_per_s": round(args.states / tl),
+            # A label is one defender's action; a 9 vs 9 state carries nine.
+            "batched_states_per_s": round(args.states / tb),
+            "loop_states_per_s": round(args.states / tl),
+            "batched_defender_labels_per_s": round(9 * args.states / tb),
+            "loop_defender_labels_per_s": round(9 * args.states / tl),
             "batched_us_per_state": round(1e6 * tb / args.states, 2),
             "loop_us_per_state": round(1e6 * tl / args.states, 2),
             "speedup": round(tl / tb, 2),
