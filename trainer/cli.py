@@ -37,6 +37,7 @@ def train(
     msg_l1: float = typer.Option(0.0, help="L1 penalty on message values."),
     msg_l2: float = typer.Option(0.0, help="L2 penalty on message values."),
     n_max: int = typer.Option(9, help="Largest team size sampled in training."),
+    size_bias: float = typer.Option(1.5, help="Half of the sizes are drawn ~ k**SIZE_BIAS (0: uniform)."),
     seed: int = typer.Option(0, help="Training seed (evaluate on another)."),
     probe_every: int = typer.Option(0, help="Log a quick closed-loop capture ratio (n = 3, 6, 9, 15) every N steps."),
     out: Path = typer.Option(Path("runs/model"), help="Output folder: checkpoint, log, then psi.pt/mu.pt/manifest."),
@@ -51,7 +52,7 @@ def train(
     cfg = TrainConfig(fov=fov, width=width, comm_dropout=comm_dropout, dagger=dagger,
                       dagger_games=dagger_games, iters=iters, batch=batch, groups=groups,
                       lr=lr, seed=seed, hidden=hidden, layers=layers, feat=feat, body_frame=not paper_perception,
-                      msg_norm=msg_norm, msg_l1=msg_l1, msg_l2=msg_l2, n_max=n_max,
+                      msg_norm=msg_norm, msg_l1=msg_l1, msg_l2=msg_l2, n_max=n_max, size_bias=size_bias,
                       probe_every=probe_every)
     cmd = "trainer " + shlex.join(sys.argv[1:])
     try:
