@@ -236,12 +236,18 @@ class Agent:
         except (ValueError, TypeError) as e:
             self._drop("malformed", f"ctl state ({e})")
             return
-        if m.get("run") != self.run_id:
+        if m.get("run") != self.run_id:  # a new run: ticks start again from 0, counters too
             self.run_id = m.get("run")
             self.drops.clear()
             self.sent = self.sent_bytes = self.delivered = self.acted = 0
             self.inbound = Inbound(self.id, seed, base, rules)
             self.tick_times = []
+            self.last_tick = -1
+            self.box.clear()
+            self.lost.clear()
+            self.pending.clear()
+            self.held_obs = None
+            self._reset_tick()
         else:
             self.inbound.configure(base, rules, seed)
         self.state_seq = m["seq"]

@@ -265,6 +265,43 @@ def launch(
     _write_json(json_path, rep)
 
 
+@app.command()
+def demo(
+    model: Annotated[str, typer.Option("--model", help="model folder; if the default is not there yet, "
+                                       "another one under models/ is used, with a note")] = "models/fov180-w2",
+    out: Annotated[Path, typer.Option("--out", help="folder for demo.png and demo.json")] = Path("out/demo"),
+    log_level: LogLevel = "warning",
+) -> None:
+    """The main job: the shipped 180-degree model as 7 agent processes vs 7 intruders, on clean links and
+    with 30% of the messages dropped. Prints expert vs team captures and link statistics, and draws one
+    game under both conditions (OUT/demo.png). Nothing to configure; about half a minute."""
+    _logging(log_level)
+    from agentnet.demo import DEMO_SCENARIO, find_model, picture, table
+    from agentnet.model import ModelError
+
+    try:
+        path, note = find_model(model)
+    except ModelError as e:
+        _fail(str(e))
+    if note:
+        typer.echo(f"note: {note}", err=True)
+    rep = _launch(DEMO_SCENARIO, str(path), _zopts(None, None, None, None, None), [], None, True, log_level)
+    typer.echo(table(rep))
+    import numpy as np
+
+    out.mkdir(parents=True, exist_ok=True)
+    for j, r in enumerate(rep["runs"]):
+        np.savez_compressed(out / f"traj-{j}.npz", **r["traj"])
+    try:
+        typer.echo(f"picture: {picture(rep, out / 'demo.png')}")
+    except ImportError as e:  # sim.plot belongs to the simulator; the trajectories are saved either way
+        typer.echo(f"no picture ({e}); trajectories in {out}/traj-*.npz", err=True)
+    for r in rep["runs"]:
+        r.pop("traj")
+    _write_json(out / "demo.json", rep)
+    typer.echo(f"wall time {rep['wall_s']:.1f} s; agent logs: {rep['logs']}", err=True)
+
+
 def main() -> None:
     app()
 
