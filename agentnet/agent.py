@@ -31,6 +31,7 @@ from agentnet.model import Model
 from agentnet.zconf import ZenohOptions, open_session
 
 log = logging.getLogger("agentnet.agent")
+BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
 
 OBS, MSG, CTL, ALIVE, STOP = range(5)
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
@@ -73,6 +74,7 @@ class Agent:
         self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
         self.held_obs: tuple | None = None  # an observation waiting for its ctl snapshot
+        self.game = -1  # game of the last observation
         self.last_tick = -1
         self.tick_times: list[float] = []
 
@@ -118,8 +120,8 @@ class Agent:
                 z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
                 z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
             ]
-            self.pub_msg = z.declare_publisher(k.msg(self.id), express=True)
-            self.pub_act = z.declare_publisher(k.act(self.id), express=True)
+            self.pub_msg = z.declare_publisher(k.msg(self.id), express=True, congestion_control=BLOCK)
+            self.pub_act = z.declare_publisher(k.act(self.id), express=True, congestion_control=BLOCK)
             token = z.liveliness().declare_token(k.alive(self.id))
             log.info("agent %d up in %.2fs: team %s, model %s (width %d, fov %d), zid %s", self.id,
                      time.monotonic() - t0, k.team, self.model.path, self.width, self.model.fov, z.zid())
@@ -242,7 +244,7 @@ class Agent:
             self.sent = self.sent_bytes = self.delivered = self.acted = 0
             self.inbound = Inbound(self.id, seed, base, rules)
             self.tick_times = []
-            self.last_tick = -1
+            self.last_tick = self.game = -1
             self.box.clear()
             self.lost.clear()
             self.pending.clear()
@@ -290,6 +292,9 @@ class Agent:
 
     def _take_obs(self, o: wire.Obs) -> None:
         t0 = time.perf_counter()
+        if o.game == self.game and o.tick != self.last_tick + 1:  # a lost observation (never expected)
+            self._drop("obs_gap", f"obs tick {o.tick} after {self.last_tick}")
+        self.game = o.game
         if self.obs is not None:  # realtime: a newer tick overtook the one still waiting
             self._drop("overtaken", f"own tick {self.tick}")
         self.last_tick = o.tick

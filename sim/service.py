@@ -32,6 +32,7 @@ from sim.observe import check_fov, observe
 from sim.rollout import rollout
 
 log = logging.getLogger("agentnet.sim")
+BLOCK = zenoh.CongestionControl.BLOCK  # observations, actions and ctl are never dropped under load
 
 MODES = ("lockstep", "realtime")
 STATE_EVERY_S = 0.5  # while waiting for agents, the ctl snapshot is re-sent this often
@@ -101,6 +102,7 @@ class SimService:
         self.seq = 0
         self.ctl_seq = 0  # seq of the latest state snapshot
         self.drops: Counter = Counter()
+        self.missing: Counter = Counter()  # agent -> ticks it gave no action in time
         self.events: list[dict] = []
         self.faults: list[dict] = []
         self.need_state = False
@@ -122,7 +124,9 @@ class SimService:
                 self.drops[e.reason] += 1
             return
         with self.cv:
-            self.peers[i] = a.peers
+            if self.peers.get(i) != a.peers:
+                self.peers[i] = a.peers
+                self.cv.notify_all()  # the mesh changed: wait_ready may be done
             if a.info is not None:
                 if "sent" in a.info:
                     if a.info.get("run") == self.run_id:
@@ -167,7 +171,7 @@ class SimService:
 
     def _ctl(self, kind: str, **fields) -> int:
         self.seq += 1
-        self.z.put(self.keys.ctl, wire.pack_ctl(kind, self.seq, **fields), express=True)
+        self.z.put(self.keys.ctl, wire.pack_ctl(kind, self.seq, **fields), express=True, congestion_control=BLOCK)
         return self.seq
 
     def publish_state(self) -> None:
@@ -226,7 +230,7 @@ class SimService:
             self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
             self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
         )]
-        pubs = [self.z.declare_publisher(k.obs(i), express=True) for i in range(c.n)]
+        pubs = [self.z.declare_publisher(k.obs(i), express=True, congestion_control=BLOCK) for i in range(c.n)]
         try:
             return self._run(pubs)
         finally:
@@ -248,7 +252,7 @@ class SimService:
         startup_s = time.monotonic() - t_start
         indices = list(range(c.first_index, c.first_index + c.games))
         per_game, lat, traj = [], [], []
-        steps_total, play_s = 0, 0.0
+        steps_total, play_s, fault_s = 0, 0.0, 0.0
         max_steps = c.max_steps
         for g, index in enumerate(indices):
             state = initial_states(c.n, c.seed, [index])
@@ -260,7 +264,9 @@ class SimService:
             while steps < max_steps and not state.done[0]:
                 self.game_step = steps
                 if self.on_step is not None:
+                    tf = time.monotonic()
                     self.on_step(self, g, steps)
+                    fault_s += time.monotonic() - tf  # restarts may wait for an agent: not play time
                 if self.need_state:
                     self.publish_state()
                 lat.append(self._tick(state, pubs))
@@ -282,7 +288,8 @@ class SimService:
         expert = rollout(c.n, c.seed, indices=indices, policy="expert", max_time=c.max_steps * DT).captures
         for pg, e in zip(per_game, expert, strict=True):
             pg["expert"] = int(e)
-        out = self._results(per_game, lat, steps_total, play_s, startup_s)
+        out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
+        out["fault_wait_s"] = round(fault_s, 3)
         if c.record:
             out["traj"] = _stack(traj)
         return out
@@ -327,6 +334,10 @@ class SimService:
             self.awaited = set()
         if missing:
             self.drops["missing_act"] += len(missing)
+            self.missing.update(missing)
+            if len(self.events) < 200:
+                self.events.append({"event": "no_action", "agents": sorted(missing), "tick": tick, "game": self.game,
+                                    "step": self.game_step})
             log.debug("tick %d: no action from %s (hold)", tick, sorted(missing))
         a = np.zeros((1, c.n), np.int64)
         for i, v in acts.items():
@@ -391,6 +402,7 @@ class SimService:
             "bytes_per_msg": tot["sent_bytes"] / tot["sent"] if tot["sent"] else None,
             "malformed": sum(drops[r] for r in malformed_reasons),
             "drops": dict(sorted(drops.items())),
+            "missing_acts": {str(i): n for i, n in sorted(self.missing.items())},
             "link": {
                 "configured": self.cfg.link, "rules": self.cfg.links,
                 "offered": offered, "dropped": tot["link_dropped"], "duplicated": tot["link_duplicated"],
