@@ -265,6 +265,7 @@ class Agent:
         info = {"run": self.run_id, "sent": self.sent, "sent_bytes": self.sent_bytes, "delivered": self.delivered,
                 "acted": self.acted, "link_offered": st["offered"], "link_dropped": st["dropped"],
                 "link_expected_drops": st["expected_drops"], "link_duplicated": st["duplicated"],
+                "links": st["per_sender"],
                 "drops": dict(self.drops)}
         if self.tick_times:
             t = np.asarray(self.tick_times) * 1000

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -123,7 +124,12 @@ def run(
         code = Agent(id, m, team, zopts, link, seed, parent_pid).run()
     except ValueError as e:
         _fail(str(e))
-    raise typer.Exit(code)
+    # The session is closed and the summary logged: skip the interpreter's slow teardown (torch), during
+    # which default signal handlers are back and a launcher's SIGTERM would count as a crash.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 @app.command()
@@ -300,6 +306,41 @@ def demo(
         r.pop("traj")
     _write_json(out / "demo.json", rep)
     typer.echo(f"wall time {rep['wall_s']:.1f} s; agent logs: {rep['logs']}", err=True)
+
+
+@app.command()
+def monitor(
+    team: Annotated[str, typer.Option("--team", help="team to watch (the launcher prints it)")] = "default",
+    kinds: Annotated[str, typer.Option("--keys", help="comma list of obs, msg, act, ctl, alive")]
+    = "obs,msg,act,ctl,alive",
+    duration: Annotated[float | None, typer.Option("--duration", help="stop after this many seconds")] = None,
+    count: Annotated[int | None, typer.Option("--count", help="stop after this many lines")] = None,
+    connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
+    multicast: Multicast = None,
+) -> None:
+    """Print a team's live traffic: observations, messages, actions, ctl and joins/leaves.
+
+    To watch a launch: `agentnet launch scenarios/demo.toml --listen tcp/127.0.0.1:7600` in one shell,
+    `agentnet monitor --team demo-<pid> --connect tcp/127.0.0.1:7600` in another.
+    """
+    from agentnet.monitor import KINDS, watch
+    from agentnet.wire import check_team
+    from agentnet.zconf import open_session
+
+    want = [k.strip() for k in kinds.split(",") if k.strip()]
+    bad = [k for k in want if k not in KINDS]
+    if bad:
+        _fail(f"--keys: unknown {', '.join(bad)} (use {', '.join(KINDS)})")
+    try:
+        check_team(team)
+    except ValueError as e:
+        _fail(str(e))
+    zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
+    with open_session(zopts) as z:
+        try:
+            watch(z, team, want, duration, count, out=typer.echo)
+        except KeyboardInterrupt:
+            pass
 
 
 def main() -> None:

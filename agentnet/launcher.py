@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -66,8 +67,15 @@ class AgentProcs:
     def running(self) -> list[int]:
         return sorted(i for i, p in self.procs.items() if p.poll() is None)
 
-    def close(self, grace: float = 3.0) -> dict[int, int | None]:
-        """Stop everything: SIGTERM to each group, then SIGKILL after `grace` seconds. Exit codes."""
+    def close(self, own_exit: float = 0.0, grace: float = 3.0) -> dict[int, int | None]:
+        """Stop everything: let the agents exit by themselves for `own_exit` seconds (after a ctl
+        shutdown), then SIGTERM to each group, then SIGKILL after `grace` seconds. Exit codes."""
+        end = time.monotonic() + own_exit
+        for p in self.procs.values():
+            try:
+                p.wait(max(end - time.monotonic(), 0.0))
+            except subprocess.TimeoutExpired:
+                pass
         for p in self.procs.values():
             if p.poll() is None:
                 _signal_group(p, signal.SIGTERM)
@@ -147,10 +155,13 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     def stop(signum, frame):
         raise Interrupted(signal.Signals(signum).name)
 
-    for s in old:
-        signal.signal(s, stop)
+    main = threading.current_thread() is threading.main_thread()  # handlers can only be set there
+    if main:
+        for s in old:
+            signal.signal(s, stop)
     t0 = time.monotonic()
     runs = []
+    finished = False
     try:
         with open_session(sim_opts) as z:
             for i in sc.agents:
@@ -168,10 +179,12 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                 if fld is not None:
                     res["sweep_point"] = {fld: value}
                 runs.append(res)
+        finished = True
     finally:
-        codes = procs.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        codes = procs.close(own_exit=5.0 if finished else 0.0)
+        if main:
+            for s, h in old.items():
+                signal.signal(s, h)
     report = dict(runs[0]) if len(runs) == 1 else {"sweep": {"field": sc.sweep_field, "values": sc.sweep_values},
                                                     "runs": runs}
     report["scenario"] = sc.to_dict()

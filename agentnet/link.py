@@ -181,4 +181,5 @@ class Inbound:
         dropped = sum(x.dropped for x in self.links.values())
         return {"offered": offered, "dropped": dropped,
                 "expected_drops": sum(x.expected for x in self.links.values()),
-                "duplicated": sum(x.duplicated for x in self.links.values())}
+                "duplicated": sum(x.duplicated for x in self.links.values()),
+                "per_sender": {str(s): [x.offered, x.dropped] for s, x in sorted(self.links.items())}}

@@ -1,0 +1,82 @@
+"""Shared fixtures of the runtime tests: a tiny exported model, unique team names, and a check that
+a test leaves no agent process and no listening port behind."""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory) -> Path:
+    """A tiny exported model (width 2, fov 360): trainer.export.export_model(TeamNet(...))."""
+    import torch
+
+    from trainer.export import export_model
+    from trainer.model import Config, TeamNet
+
+    torch.manual_seed(0)
+    return export_model(TeamNet(Config(width=2, hidden=8, feat=8, layers=2)), tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture
+def team() -> str:
+    """A team name no other test (or engineer) on this machine uses."""
+    return f"t{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def _children_agents() -> list[int]:
+    """Agent processes started for this test process (they carry --parent-pid <our pid>)."""
+    me, out = str(os.getpid()), []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"run" in cmd and b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1].decode() == me:
+            out.append(int(d.name))
+    return out
+
+
+def _listening_inodes() -> set[str]:
+    """Inodes of the TCP sockets this process listens on."""
+    socks = set()
+    for fd in Path("/proc/self/fd").iterdir():
+        try:
+            t = os.readlink(fd)
+        except OSError:
+            continue
+        if t.startswith("socket:["):
+            socks.add(t[8:-1])
+    listening = set()
+    for f in ("/proc/self/net/tcp", "/proc/self/net/tcp6"):
+        try:
+            lines = Path(f).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for ln in lines:
+            cols = ln.split()
+            if cols[3] == "0A":  # LISTEN
+                listening.add(cols[9])
+    return socks & listening
+
+
+@pytest.fixture
+def no_leaks():
+    """Fails the test if it leaves agent processes or listening sockets behind."""
+    before = _listening_inodes()
+    yield
+    deadline = time.monotonic() + 5
+    while _children_agents() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _children_agents() == [], "agent processes left behind"
+    deadline = time.monotonic() + 5
+    while _listening_inodes() - before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _listening_inodes() - before == set(), "listening sockets left open"

@@ -1,0 +1,204 @@
+"""Real launches: a simulator session in this process, agent processes over real Zenoh sessions on this
+machine. Short games and small teams, so the file runs in well under a minute of wall time."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from agentnet import wire
+from agentnet.launcher import launch
+from agentnet.model import load_model
+from agentnet.scenario import parse
+from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+from sim.rollout import rollout
+from trainer.evaluate import team_policy
+
+pytestmark = pytest.mark.usefixtures("no_leaks")
+
+
+def scenario(model, team, **kw):
+    return parse({"model": str(model), "team": team, **kw}, f"{team}.toml")
+
+
+def test_lockstep_reproduces_trainer_eval_and_drop_is_measured(tiny_model, team):
+    n, games, seed = 4, 4, 5
+    rep = launch(scenario(tiny_model, team, n=n, games=games, seed=seed, sweep={"drop": [0.0, 0.3]}), record=True)
+    clean, lossy = rep["runs"]
+    m = load_model(tiny_model)
+    ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True)
+    got = [g["policy"] for g in clean["results"][0]["per_game"]]
+    assert got == ref.captures.tolist()
+    T = ref.traj["phi"].shape[0]
+    assert clean["traj"]["phi"].shape == ref.traj["phi"].shape
+    np.testing.assert_array_equal(clean["traj"]["phi"][:T], ref.traj["phi"])
+    assert [g["expert"] for g in clean["results"][0]["per_game"]] == \
+        rollout(n, seed, indices=range(games), policy="expert").captures.tolist()
+    for r in (clean, lossy):
+        assert r["width"] == 2 and r["bytes_per_msg"] <= 2 + 6
+        assert r["msgs_sent"] > 0 and r["steps_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0
+        assert r["malformed"] == 0 and r["missing_acts"] == {}
+    assert clean["link"]["measured_drop_rate"] == 0.0 and clean["drops"] == {}
+    ln = lossy["link"]
+    sigma = (0.3 * 0.7 / ln["offered"]) ** 0.5
+    assert ln["configured_drop_rate"] == pytest.approx(0.3)
+    assert abs(ln["measured_drop_rate"] - 0.3) < 4 * sigma
+    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
+
+
+def test_bursty_delayed_duplicated_links(tiny_model, team):
+    link = {"loss": "gilbert", "burst": 3.0, "latency_ms": 3.0, "jitter_ms": 2.0, "duplicate": 0.2}
+    rep = launch(scenario(tiny_model, team, n=4, games=2, max_steps=80, link=link, sweep={"drop": [0.2, 0.6]}))
+    for r, p in zip(rep["runs"], (0.2, 0.6), strict=True):
+        ln = r["link"]
+        assert abs(ln["measured_drop_rate"] - p) < 0.08, ln
+        delivered_copies = ln["offered"] - ln["dropped"]
+        assert ln["duplicated"] == pytest.approx(0.2 * delivered_copies, rel=0.25)
+        assert r["drops"]["duplicate"] > 0  # the second copy is recognised and dropped
+        assert r["p50_ms"] > 1.0  # messages really wait for their latency
+
+
+def test_kill_restart_and_join(tiny_model, team):
+    faults = [{"kind": "add", "agent": 3, "step": 10}, {"kind": "kill", "agent": 1, "step": 25},
+              {"kind": "restart", "agent": 1, "step": 45}]
+    rep = launch(scenario(tiny_model, team, n=4, agents=3, games=2, seed=2, faults=faults))
+    steps = [g["steps"] for g in rep["results"][0]["per_game"]]
+    assert steps[0] > 45 and len(steps) == 2  # the game went on past every fault, and the next one ran
+    ev = [(e["agent"], e["event"], e["game"], e["step"]) for e in rep["events"] if e.get("game", -1) >= 0
+          and e["event"] in ("join", "leave") and e["step"] < steps[0]]
+    assert (3, "join", 0, 10) in ev and (1, "leave", 0, 25) in ev and (1, "join", 0, 45) in ev
+    applied = [(f["kind"], f["agent"], f["applied_step"]) for f in rep["faults"]]
+    assert applied == [("add", 3, 10), ("kill", 1, 25), ("restart", 1, 45)]
+    assert all(f["ready"] for f in rep["faults"] if f["kind"] != "kill")
+    assert rep["missing_acts"] == {} and rep["malformed"] == 0
+    assert sorted(rep["agents"]) == ["0", "1", "2", "3"]
+    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(4)}
+
+
+def test_partition(tiny_model, team):
+    faults = [{"kind": "partition", "groups": [[0, 1], [2, 3]], "step": 5}, {"kind": "heal", "step": 40}]
+    rep = launch(scenario(tiny_model, team, n=4, games=1, seed=1, max_steps=60, faults=faults))
+    links = {int(i): {int(s): v for s, v in a["links"].items()} for i, a in rep["agents"].items()}
+    for a, b in ((0, 1), (1, 0), (2, 3), (3, 2)):
+        assert links[a][b][1] == 0  # same group: nothing lost
+    for a, b in ((0, 2), (0, 3), (2, 0), (3, 1)):
+        offered, dropped = links[a][b]
+        assert 0 < dropped <= 35 and dropped < offered  # lost only while partitioned (steps 5..39)
+    assert [f["kind"] for f in rep["faults"]] == ["partition", "heal"]
+
+
+def _injector(team: str, endpoint: str, seen: dict, stop: threading.Event) -> None:
+    """Watch the team through the launcher's --listen endpoint, and inject garbage on its keys."""
+    k = wire.Keys(team)
+    with open_session(ZenohOptions(connect=[endpoint], multicast=False)) as z:
+        sub = z.declare_subscriber(k.all, lambda s: seen.__setitem__(str(s.key_expr).split("/")[2],
+                                                                      seen.get(str(s.key_expr).split("/")[2], 0) + 1))
+        alive = set()
+        live = z.liveliness().declare_subscriber(k.alive("*"), lambda s: alive.add(str(s.key_expr)), history=True)
+        while len(alive) < 3 and not stop.is_set():
+            time.sleep(0.05)
+        while seen.get("obs", 0) < 20 and not stop.is_set():
+            time.sleep(0.02)
+        garbage = [
+            (k.msg(0), b"\xc1\xc1"),  # not msgpack
+            (k.msg(0), msgpack.packb([5, b"abc"])),  # wrong width
+            (k.msg(2), b"\x92" + b"\0" * 100),  # oversized
+            (k.msg(99), msgpack.packb([5, b"ab"])),  # unknown id
+            (k.msg("abc"), msgpack.packb([5, b"ab"])),  # unknown id
+            (k.msg(1), msgpack.packb([0, b"ab"])),  # a step from the past
+            (k.obs(1), b"\x00garbage"),
+            (k.obs(0), msgpack.packb([10**6, 0, True, 1, 0, b"\0" * 8, b"\0" * 9])),
+            (k.act(0), b"\xff" * 10),
+            (k.act(50), wire.pack_act(3, 1, 0)),
+            (k.ctl, b"\x81\xa4type\xa4boom"),
+        ]
+        for _ in range(3):
+            for key, payload in garbage:
+                z.put(key, payload)
+            time.sleep(0.05)
+        stop.wait(30)
+        live.undeclare()
+        sub.undeclare()
+
+
+def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team):
+    ep = free_tcp_endpoint()
+    seen: dict = {}
+    stop = threading.Event()
+    th = threading.Thread(target=_injector, args=(team, ep, seen, stop), daemon=True)
+    th.start()
+    try:
+        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=4), monitor=[ep])
+    finally:
+        stop.set()
+        th.join(10)
+    d = rep["drops"]
+    for reason in ("malformed", "width", "oversized", "unknown_id", "stale"):
+        assert d.get(reason, 0) >= 1, (reason, d)
+    assert rep["malformed"] >= 3
+    assert rep["agent_exit_codes"] == {"0": 0, "1": 0, "2": 0}  # nothing crashed
+    assert rep["results"][0]["games"] == 2
+    assert seen.get("obs", 0) > 20 and seen.get("msg", 0) > 20 and seen.get("act", 0) > 20
+
+
+def _agents_of(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1] == str(pid).encode():
+                out.append(int(d.name))
+    return out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
+    sc = tmp_path / "long.toml"
+    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 3\ngames = 50\n')
+    p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--logs", str(tmp_path / "logs"),
+                          "--log-level", "info"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            logs = list((tmp_path / "logs").glob("agent-*.log"))
+            if len(logs) == 3 and all("up in" in f.read_text() for f in logs):
+                break
+            time.sleep(0.1)
+        assert len(_agents_of(p.pid)) == 3
+        time.sleep(1.0)
+        p.send_signal(sig)
+        out = p.communicate(timeout=30)[0].decode()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, out
+    assert "every agent process was stopped" in out
+    assert _agents_of(p.pid) == []
+
+
+def test_agent_stops_cleanly_on_sigterm(tiny_model, team):
+    p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "run", "--id", "0", "--model", str(tiny_model),
+                          "--team", team, "--parent-pid", str(os.getpid()), "--no-multicast"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 30
+    lines = []
+    while time.monotonic() < deadline:
+        line = p.stdout.readline()
+        lines.append(line)
+        if "up in" in line:
+            break
+    p.send_signal(signal.SIGTERM)
+    out = "".join(lines) + p.communicate(timeout=20)[0]
+    assert p.returncode == 0, out
+    assert "exits: 0 ticks acted" in out
