@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Every figure-feeding evaluation of the shipped models and baselines, on held-out seed 2026
+# (training used seeds 1, 3, 5 and their DAgger games; probes during training used seed 777).
+# Resumable: results already written are skipped. Two jobs at a time (the machine has 2 cores).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+T=.venv/bin/trainer
+ev() {  # json name, then trainer eval arguments
+  local out=results/$1.json; shift
+  [ -f "$out" ] || $T eval "$@" --seed 2026 --json "$out" > "${out%.json}.txt"
+}
+ev sizes_fov360-w1 --model models/fov360-w1 --sizes 1-15 --games 200 &
+ev sizes_fov180-w2 --model models/fov180-w2 --sizes 1-15 --games 200 &
+wait
+ev sizes_expert --model expert --sizes 1-15 --games 200 &
+ev sizes_greedy360 --model greedy --fov 360 --sizes 1-15 --games 200 &
+wait
+ev sizes_greedy180 --model greedy --fov 180 --sizes 1-15 --games 200 &
+ev sizes_engineered --model engineered --fov 360 --sizes 1-15 --games 200 &
+wait
+for p in 0 0.1 0.3 0.5 0.7 0.9; do
+  ev drop_fov360-w1_$p --model models/fov360-w1 --sizes 1-9 --games 100 --drop $p &
+  ev drop_fov360-w1-drop30_$p --model models/fov360-w1-drop30 --sizes 1-9 --games 100 --drop $p &
+  wait
+done
+ev dropcheck_fov360-w1-drop30_0.3 --model models/fov360-w1-drop30 --sizes 1-9 --games 200 --drop 0.3 &
+ev dropcheck_fov360-w1_0.3 --model models/fov360-w1 --sizes 1-9 --games 200 --drop 0.3 &
+wait
