@@ -77,6 +77,7 @@ class Agent:
         self.game = -1  # game of the last observation
         self.last_tick = -1
         self.tick_times: list[float] = []
+        self.cpu0: float | None = None  # process CPU time at the run's first observation
 
     def _reset_tick(self) -> None:
         self.tick = -1
@@ -244,6 +245,7 @@ class Agent:
             self.sent = self.sent_bytes = self.delivered = self.acted = 0
             self.inbound = Inbound(self.id, seed, base, rules)
             self.tick_times = []
+            self.cpu0 = None
             self.last_tick = self.game = -1
             self.box.clear()
             self.lost.clear()
@@ -267,6 +269,8 @@ class Agent:
                 "link_expected_drops": st["expected_drops"], "link_duplicated": st["duplicated"],
                 "links": st["per_sender"],
                 "drops": dict(self.drops)}
+        if self.cpu0 is not None:
+            info["cpu_s"] = time.process_time() - self.cpu0
         if self.tick_times:
             t = np.asarray(self.tick_times) * 1000
             info["compute_ms_p50"] = float(np.percentile(t, 50))
@@ -296,6 +300,8 @@ class Agent:
         if o.game == self.game and o.tick != self.last_tick + 1:  # a lost observation (never expected)
             self._drop("obs_gap", f"obs tick {o.tick} after {self.last_tick}")
         self.game = o.game
+        if self.cpu0 is None:
+            self.cpu0 = time.process_time()
         if self.obs is not None:  # realtime: a newer tick overtook the one still waiting
             self._drop("overtaken", f"own tick {self.tick}")
         self.last_tick = o.tick

@@ -252,14 +252,14 @@ class SimService:
         startup_s = time.monotonic() - t_start
         indices = list(range(c.first_index, c.first_index + c.games))
         per_game, lat, traj = [], [], []
-        steps_total, play_s, fault_s = 0, 0.0, 0.0
+        steps_total, play_s, fault_s, cpu_s = 0, 0.0, 0.0, 0.0
         max_steps = c.max_steps
         for g, index in enumerate(indices):
             state = initial_states(c.n, c.seed, [index])
             self.game, self.game_step = g, 0
             self._ctl("start", game=g, index=index, n=c.n)
             frames = [self._frame(state)] if c.record else None
-            t0 = time.monotonic()
+            t0, c0 = time.monotonic(), time.process_time()
             steps = 0
             while steps < max_steps and not state.done[0]:
                 self.game_step = steps
@@ -274,6 +274,7 @@ class SimService:
                 if c.record:
                     frames.append(self._frame(state))
             play_s += time.monotonic() - t0
+            cpu_s += time.process_time() - c0
             steps_total += steps
             per_game.append({"index": index, "policy": int(state.captures[0]), "breaches": int(state.breaches[0]),
                              "steps": steps})
@@ -290,6 +291,10 @@ class SimService:
             pg["expert"] = int(e)
         out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
         out["fault_wait_s"] = round(fault_s, 3)
+        agents_cpu = sum(float(r.get("cpu_s", 0.0)) for r in self.reports.values())
+        # CPU time (all processes of the team) per step: a figure that other load on the machine does not move
+        out["cpu_ms_per_step"] = {"simulator": 1000 * cpu_s / max(steps_total, 1),
+                                  "agents": 1000 * agents_cpu / max(steps_total, 1)}
         if c.record:
             out["traj"] = _stack(traj)
         return out
