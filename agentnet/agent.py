@@ -4,10 +4,15 @@ Per tick: take obs/<id>, publish psi's w-byte message on msg/<id>, gather the st
 the teammates in play that liveliness says are alive until the comm deadline, run mu on what
 arrived (own message included) and publish the action on act/<id>.
 
-Zenoh callbacks only decode and queue; the main thread does everything else, so no lock is
-needed and no callback blocks. Emulated links (agentnet.link) act where a message arrives. In
-lockstep, a message the link drops (or delays past the deadline) stops the wait at once: the
-outcome is what a real loss gives at the deadline, without sitting out the deadline.
+Threads. Zenoh callbacks (indirect=False: on zenoh's own threads, no extra hop) decode, run the
+link emulation and file each message under a lock; they wake the main thread only when there is
+work: an observation to take, the last awaited message in, an earlier timer. The main thread runs
+psi and mu and publishes, outside the lock. So a step costs about two main-thread wake-ups, not one
+per message.
+
+Emulated links (agentnet.link) act where a message arrives. In lockstep, a message the link drops
+(or delays past the deadline) ends the wait for it at once: the outcome is what a real loss gives at
+the deadline, without sitting the deadline out.
 """
 
 from __future__ import annotations
@@ -15,8 +20,8 @@ from __future__ import annotations
 import heapq
 import logging
 import os
-import queue
 import signal
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -32,8 +37,6 @@ from agentnet.zconf import ZenohOptions, open_session
 
 log = logging.getLogger("agentnet.agent")
 BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
-
-OBS, MSG, CTL, ALIVE, STOP = range(5)
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
 POLL_S = 0.5  # the main loop wakes at least this often (signals, parent check)
 
@@ -58,51 +61,66 @@ class Agent:
         self.keys = wire.Keys(team)
         self.zopts = zopts or ZenohOptions()
         self.cli_link = (link or LinkSpec()).validate("--link")
-        self.inbound = Inbound(agent_id, seed, self.cli_link)
         self.parent_pid = parent_pid
-        self.proto = Protocol()
-        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.lock = threading.Lock()  # guards everything below; held briefly, never across torch or a put
+        self.wake = threading.Event()
+        self.sleep_until = 0.0
         self.stop = False
+        self.proto = Protocol()
+        self.inbound = Inbound(agent_id, seed, self.cli_link)
         self.live: set[int] = set()  # teammates whose liveliness token is up
         self.state_seq = -1
         self.run_id = None
-        self.drops: Counter = Counter()  # reason -> count, for this run
-        self.totals: Counter = Counter()  # everything, for the exit summary
+        self.totals: Counter = Counter()  # every drop, for the exit summary
+        self.outbox: list[tuple[str, bytes]] = []  # ("msg" | "act", payload), published by the main thread
+        self._new_run()
+
+    def _new_run(self) -> None:
+        """Ticks and counters start again with each simulator run."""
+        self.drops: Counter = Counter()
         self.sent = self.sent_bytes = self.delivered = self.acted = 0
-        self._reset_tick()
+        self.tick_times: list[float] = []
+        self.cpu0: float | None = None  # process CPU time at the run's first observation
+        self.last_tick = self.game = -1
         self.box: dict[int, dict[int, bytes]] = {}  # sender -> tick -> message
         self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
-        self.held_obs: tuple | None = None  # an observation waiting for its ctl snapshot
-        self.game = -1  # game of the last observation
-        self.last_tick = -1
-        self.tick_times: list[float] = []
-        self.cpu0: float | None = None  # process CPU time at the run's first observation
+        self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
+        self.next_obs: wire.Obs | None = None  # an observation for the main thread to take
+        self._idle()
 
-    def _reset_tick(self) -> None:
+    def _idle(self) -> None:
         self.tick = -1
-        self.obs = None
-        self.expected: set[int] = set()
+        self.obs = None  # (own, intr, seen) of the tick being played, until its action is out
+        self.expected: set[int] = set()  # teammates whose message this tick counts
+        self.waiting: set[int] = set()  # ... of which nothing has arrived or been lost yet
         self.deadline = 0.0
         self.own_msg = b""
 
-    # Zenoh side: decode nothing heavy, never block -----------------------------------------------------
+    # Zenoh side -----------------------------------------------------------------------------------------
+
+    def _event(self, fn, *args) -> None:
+        with self.lock:
+            fn(*args)
+            if (self.next_obs is not None or self.outbox or self.stop or (self.obs is not None and not self.waiting)
+                    or self._next_timer() < self.sleep_until):
+                self.wake.set()
 
     def _on_obs(self, s: zenoh.Sample) -> None:
-        self.q.put((OBS, s.payload.to_bytes()))
+        self._event(self._obs, s.payload.to_bytes())
 
     def _on_msg(self, s: zenoh.Sample) -> None:
-        self.q.put((MSG, str(s.key_expr), s.payload.to_bytes(), time.monotonic()))
+        self._event(self._msg, str(s.key_expr), s.payload.to_bytes(), time.monotonic())
 
     def _on_ctl(self, s: zenoh.Sample) -> None:
-        self.q.put((CTL, s.payload.to_bytes()))
+        self._event(self._ctl, s.payload.to_bytes())
 
     def _on_alive(self, s: zenoh.Sample) -> None:
-        self.q.put((ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT))
+        self._event(self._alive, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
 
     def _signal(self, signum, frame) -> None:
         self.stop = True
-        self.q.put((STOP,))
+        self.wake.set()
 
     # The daemon ------------------------------------------------------------------------------------------
 
@@ -121,15 +139,16 @@ class Agent:
                 z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
                 z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
             ]
-            self.pub_msg = z.declare_publisher(k.msg(self.id), express=True, congestion_control=BLOCK)
-            self.pub_act = z.declare_publisher(k.act(self.id), express=True, congestion_control=BLOCK)
+            pubs = {"msg": z.declare_publisher(k.msg(self.id), express=True, congestion_control=BLOCK),
+                    "act": z.declare_publisher(k.act(self.id), express=True, congestion_control=BLOCK)}
             token = z.liveliness().declare_token(k.alive(self.id))
             log.info("agent %d up in %.2fs: team %s, model %s (width %d, fov %d), zid %s", self.id,
                      time.monotonic() - t0, k.team, self.model.path, self.width, self.model.fov, z.zid())
-            self._status()
+            with self.lock:
+                self._status()
             try:
                 with torch.inference_mode():
-                    self._loop()
+                    self._loop(pubs)
             finally:
                 token.undeclare()
                 for s in subs:
@@ -137,35 +156,28 @@ class Agent:
         self._summary()
         return 0
 
-    def _loop(self) -> None:
+    def _loop(self, pubs: dict) -> None:
         next_poll = time.monotonic() + POLL_S
         while not self.stop:
-            now = time.monotonic()
-            wake = min(next_poll, self._next_timer())
-            try:
-                ev = self.q.get(timeout=max(wake - now, 0.0)) if wake > now else self.q.get_nowait()
-            except queue.Empty:
-                ev = None
-            if ev is not None:
-                self._dispatch(ev)
-            now = time.monotonic()
-            self._timers(now)
-            if now >= next_poll:
-                next_poll = now + POLL_S
+            with self.lock:
+                now = time.monotonic()
+                self._timers(now)
+                if self.next_obs is not None:
+                    o, self.next_obs = self.next_obs, None
+                    self._take_obs(o)
+                self._maybe_act()
+                out, self.outbox = self.outbox, []
+                self.sleep_until = min(next_poll, self._next_timer())
+                self.wake.clear()
+            for kind, payload in out:
+                pubs[kind].put(payload)
+            if not out:
+                self.wake.wait(max(self.sleep_until - time.monotonic(), 0.0))
+            if time.monotonic() >= next_poll:
+                next_poll = time.monotonic() + POLL_S
                 if self.parent_pid is not None and os.getppid() != self.parent_pid:
                     log.warning("agent %d: parent %d is gone, exiting", self.id, self.parent_pid)
                     self.stop = True
-
-    def _dispatch(self, ev: tuple) -> None:
-        kind = ev[0]
-        if kind == MSG:
-            self._msg(ev[1], ev[2], ev[3])
-        elif kind == OBS:
-            self._obs(ev[1])
-        elif kind == CTL:
-            self._ctl(ev[1])
-        elif kind == ALIVE:
-            self._alive(ev[1], ev[2])
 
     def _drop(self, reason: str, what: str) -> None:
         self.drops[reason] += 1
@@ -173,7 +185,7 @@ class Agent:
         if log.isEnabledFor(logging.DEBUG):
             log.debug("agent %d drops %s: %s", self.id, what, reason)
 
-    # Liveliness and ctl --------------------------------------------------------------------------------
+    # Liveliness and ctl (callbacks, under the lock) -------------------------------------------------------
 
     def peers_mask(self) -> int:
         return wire.mask(self.live)
@@ -181,7 +193,7 @@ class Agent:
     def _status(self, info: bool = True) -> None:
         extra = {"model": str(self.model.path), "width": self.width, "fov": self.model.fov, "pid": os.getpid(),
                  "run": self.run_id} if info else None
-        self.pub_act.put(wire.pack_act(self.last_tick, None, self.peers_mask(), extra))
+        self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(), extra)))
 
     def _alive(self, key: str, up: bool) -> None:
         try:
@@ -189,18 +201,16 @@ class Agent:
         except wire.WireError:
             self._drop("unknown_id", f"liveliness {key}")
             return
-        if i == self.id:
+        if i == self.id or (i in self.live) == up:
             return
-        before = set(self.live)
         if up:
             self.live.add(i)
         else:
             self.live.discard(i)
             self.expected.discard(i)
-        if self.live != before:
-            log.info("agent %d: teammate %d %s", self.id, i, "joined" if up else "left")
-            self._status(info=False)
-            self._try_act(time.monotonic())
+            self.waiting.discard(i)
+        log.info("agent %d: teammate %d %s", self.id, i, "joined" if up else "left")
+        self._status(info=False)
 
     def _ctl(self, payload: bytes) -> None:
         try:
@@ -239,19 +249,10 @@ class Agent:
         except (ValueError, TypeError) as e:
             self._drop("malformed", f"ctl state ({e})")
             return
-        if m.get("run") != self.run_id:  # a new run: ticks start again from 0, counters too
+        if m.get("run") != self.run_id:
             self.run_id = m.get("run")
-            self.drops.clear()
-            self.sent = self.sent_bytes = self.delivered = self.acted = 0
+            self._new_run()
             self.inbound = Inbound(self.id, seed, base, rules)
-            self.tick_times = []
-            self.cpu0 = None
-            self.last_tick = self.game = -1
-            self.box.clear()
-            self.lost.clear()
-            self.pending.clear()
-            self.held_obs = None
-            self._reset_tick()
         else:
             self.inbound.configure(base, rules, seed)
         self.state_seq = m["seq"]
@@ -259,33 +260,33 @@ class Agent:
         log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
         self._status()
         if self.held_obs is not None and self.held_obs[1].ctl_seq <= self.state_seq:
-            held, self.held_obs = self.held_obs, None
-            self._take_obs(held[1])
+            self.next_obs, self.held_obs = self.held_obs[1], None
 
     def _report(self) -> None:
         st = self.inbound.stats()
         info = {"run": self.run_id, "sent": self.sent, "sent_bytes": self.sent_bytes, "delivered": self.delivered,
                 "acted": self.acted, "link_offered": st["offered"], "link_dropped": st["dropped"],
                 "link_expected_drops": st["expected_drops"], "link_duplicated": st["duplicated"],
-                "links": st["per_sender"],
-                "drops": dict(self.drops)}
+                "links": st["per_sender"], "drops": dict(self.drops)}
         if self.cpu0 is not None:
             info["cpu_s"] = time.process_time() - self.cpu0
         if self.tick_times:
             t = np.asarray(self.tick_times) * 1000
             info["compute_ms_p50"] = float(np.percentile(t, 50))
             info["compute_ms_p99"] = float(np.percentile(t, 99))
-        self.pub_act.put(wire.pack_act(self.last_tick, None, self.peers_mask(), info))
+        self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(), info)))
 
-    # Observations ---------------------------------------------------------------------------------------
+    # Observations -----------------------------------------------------------------------------------------
 
     def _obs(self, payload: bytes) -> None:
+        """Callback: check and hand over an observation (the main thread takes it)."""
         try:
             o = wire.unpack_obs(payload)
         except wire.WireError as e:
             self._drop(e.reason, "obs")
             return
-        if o.tick <= self.last_tick:
+        newest = max(self.last_tick, self.next_obs.tick if self.next_obs is not None else -1)
+        if o.tick <= newest:
             self._drop("stale", f"obs tick {o.tick}")
             return
         if o.ctl_seq > self.state_seq:
@@ -293,48 +294,45 @@ class Agent:
                 self._drop("ctl_missing", f"obs tick {self.held_obs[1].tick}")
             self.held_obs = (time.monotonic() + CTL_WAIT_S, o)
             return
-        self._take_obs(o)
+        if self.next_obs is not None:
+            self._drop("overtaken", f"obs tick {self.next_obs.tick}")
+        self.next_obs = o
 
     def _take_obs(self, o: wire.Obs) -> None:
+        """Main thread: start tick o.tick, run psi, queue the message."""
         t0 = time.perf_counter()
-        if o.game == self.game and o.tick != self.last_tick + 1:  # a lost observation (never expected)
+        if o.game == self.game and o.tick != self.last_tick + 1:  # an observation lost (should never happen)
             self._drop("obs_gap", f"obs tick {o.tick} after {self.last_tick}")
-        self.game = o.game
-        if self.cpu0 is None:
-            self.cpu0 = time.process_time()
         if self.obs is not None:  # realtime: a newer tick overtook the one still waiting
             self._drop("overtaken", f"own tick {self.tick}")
-        self.last_tick = o.tick
+        self.game, self.last_tick = o.game, o.tick
+        if self.cpu0 is None:
+            self.cpu0 = time.process_time()
+        self._idle()
         if not o.alive:
-            self._reset_tick()
             return
         own = torch.frombuffer(bytearray(o.own), dtype=torch.float32).view(1, 2)
         n = len(o.intr) // 8
         intr = torch.frombuffer(bytearray(o.intr), dtype=torch.float32).view(1, n, 2) if n else torch.zeros(1, 0, 2)
         if not (torch.isfinite(own).all() and torch.isfinite(intr).all()):
             self._drop("malformed", f"obs tick {o.tick}: not finite")
-            self._reset_tick()
             return
         seen = torch.ones(1, n, dtype=torch.bool)
-        self.tick = o.tick
-        self.obs = (own, intr, seen)
-        self.expected = set(wire.ids(o.roster & self.peers_mask()))
-        self.expected.discard(self.id)
         now = time.monotonic()
-        self.deadline = now + self.proto.comm_deadline_s
+        self.tick, self.obs, self.deadline = o.tick, (own, intr, seen), now + self.proto.comm_deadline_s
         self._prune(o.tick)
         if self.width:
+            self.expected = set(wire.ids(o.roster & self.peers_mask())) - {self.id}
+            lost = self.lost.get(o.tick, ())
+            self.waiting = {s for s in self.expected if s not in lost and o.tick not in self.box.get(s, ())}
             self.own_msg = self.model.psi(own, intr, seen).numpy().tobytes()
             payload = wire.pack_msg(o.tick, self.own_msg)
-            self.pub_msg.put(payload)
+            self.outbox.append(("msg", payload))
             self.sent += 1
             self.sent_bytes += len(payload)
-        else:
-            self.expected = set()
+            if self.proto.mode == "lockstep":
+                self._late_pending(now)
         self.tick_times.append(time.perf_counter() - t0)
-        if self.proto.mode == "lockstep":
-            self._late_pending(now)
-        self._try_act(now)
 
     def _prune(self, tick: int) -> None:
         oldest = tick - self.proto.max_age
@@ -344,7 +342,7 @@ class Agent:
         for t in [t for t in self.lost if t < tick]:
             del self.lost[t]
 
-    # Messages ---------------------------------------------------------------------------------------------
+    # Messages (callbacks, under the lock) ------------------------------------------------------------------
 
     def _msg(self, key: str, payload: bytes, arrived: float) -> None:
         try:
@@ -356,23 +354,26 @@ class Agent:
         if s == self.id:
             self._drop("own_id", f"msg on {key} from another session")
             return
-        if tick <= self.last_tick - self.proto.max_age - 1 or tick > self.last_tick + 1000:
+        if tick < self.last_tick - self.proto.max_age or tick > self.last_tick + 1000:
             self._drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
             return
         copies = self.inbound.link(s).offer()
         if not copies:
             self._drop("link_drop", f"msg from {s} tick {tick}")
-            self.lost.setdefault(tick, set()).add(s)
-            self._try_act(arrived)
+            self._lose(s, tick)
             return
         for d in copies:
             if d == 0.0:
                 self._deliver(s, tick, m)
             else:
                 heapq.heappush(self.pending, (arrived + d, id(m) + len(self.pending), s, tick, m))
-        if self.pending and self.proto.mode == "lockstep" and tick == self.tick:
+        if self.pending and self.proto.mode == "lockstep" and tick == self.tick and self.obs is not None:
             self._late_pending(time.monotonic())
-        self._try_act(time.monotonic())
+
+    def _lose(self, s: int, tick: int) -> None:
+        self.lost.setdefault(tick, set()).add(s)
+        if tick == self.tick:
+            self.waiting.discard(s)
 
     def _deliver(self, s: int, tick: int, m: bytes) -> None:
         box = self.box.setdefault(s, {})
@@ -383,10 +384,12 @@ class Agent:
             if tick < self.last_tick - self.proto.max_age:
                 self._drop("too_old", f"msg from {s} tick {tick}")
                 return
-        elif tick < self.tick or (tick == self.tick and self.obs is None):  # already acted on that tick
+        elif tick < self.last_tick or (tick == self.last_tick and self.obs is None):  # acted on that tick already
             self._drop("stale", f"msg from {s} tick {tick}")
             return
         box[tick] = m
+        if tick == self.tick:
+            self.waiting.discard(s)
 
     def _late_pending(self, now: float) -> None:
         """Lockstep: a delayed copy due after this tick's deadline will be late; count it now."""
@@ -395,7 +398,7 @@ class Agent:
             due, _, s, tick, _m = item
             if tick == self.tick and due > self.deadline:
                 self._drop("late", f"msg from {s} tick {tick} (due {1000 * (due - now):.1f} ms from now)")
-                self.lost.setdefault(tick, set()).add(s)
+                self._lose(s, tick)
             else:
                 keep.append(item)
         if len(keep) != len(self.pending):
@@ -403,10 +406,8 @@ class Agent:
             heapq.heapify(self.pending)
 
     def _next_timer(self) -> float:
-        t = float("inf")
-        if self.pending:
-            t = self.pending[0][0]
-        if self.obs is not None:
+        t = self.pending[0][0] if self.pending else float("inf")
+        if self.obs is not None and self.waiting:
             t = min(t, self.deadline)
         if self.held_obs is not None:
             t = min(t, self.held_obs[0])
@@ -417,12 +418,12 @@ class Agent:
             _, _, s, tick, m = heapq.heappop(self.pending)
             self._deliver(s, tick, m)
         if self.held_obs is not None and self.held_obs[0] <= now:
-            held, self.held_obs = self.held_obs, None
-            self._drop("ctl_missing", f"ctl {held[1].ctl_seq} for obs tick {held[1].tick}; using the last one")
-            self._take_obs(held[1])
-        self._try_act(now)
+            o, self.held_obs = self.held_obs[1], None
+            self._drop("ctl_missing", f"ctl {o.ctl_seq} for obs tick {o.tick}; using the last one")
+            if self.next_obs is None:
+                self.next_obs = o
 
-    # Acting ------------------------------------------------------------------------------------------------
+    # Acting (main thread) ----------------------------------------------------------------------------------
 
     def _heard(self, s: int) -> bytes | None:
         box = self.box.get(s)
@@ -436,22 +437,18 @@ class Agent:
                 return box[t]
         return None
 
-    def _try_act(self, now: float) -> None:
-        if self.obs is None:
+    def _maybe_act(self) -> None:
+        if self.obs is None or (self.waiting and time.monotonic() < self.deadline):
             return
-        if now < self.deadline:
-            box, lost = self.box, self.lost.get(self.tick, ())
-            for s in self.expected:
-                if s not in lost and self.tick not in box.get(s, ()):
-                    return  # still waiting for s
         t0 = time.perf_counter()
         own, intr, seen = self.obs
         heard = []  # in id order, the agent's own message at its place, as the team network sums them
+        lost = self.lost.get(self.tick, ())
         for s in sorted(self.expected | {self.id}):
             m = self.own_msg if s == self.id else self._heard(s)
             if m is not None:
                 heard.append(m)
-            elif s not in self.lost.get(self.tick, ()):
+            elif s not in lost:
                 self._drop("missed", f"msg from {s} tick {self.tick}: deadline")
         self.delivered += len(heard) - 1
         if self.width:
@@ -460,10 +457,11 @@ class Agent:
             msgs = torch.zeros(1, 1, 0, dtype=torch.uint8)
         mmask = torch.ones(1, msgs.shape[1], dtype=torch.bool)
         action = int(self.model.mu(own, intr, seen, msgs, mmask)[0])
-        self.pub_act.put(wire.pack_act(self.tick, action, self.peers_mask()))
+        self.outbox.append(("act", wire.pack_act(self.tick, action, self.peers_mask())))
         self.acted += 1
         self.tick_times[-1] += time.perf_counter() - t0
         self.obs = None
+        self.waiting = set()
 
     def _summary(self) -> None:
         st = self.inbound.stats()

@@ -309,6 +309,33 @@ def demo(
 
 
 @app.command()
+def router(
+    listen: Listen = None, connect: Connect = None, zenoh_config: ZConfig = None,
+    multicast: Multicast = False, log_level: LogLevel = "warning",
+) -> None:
+    """A Zenoh router: agents, the simulator and monitors connect to it (--connect) and it forwards
+    between them. Use one per site when the team spans machines; `agentnet launch` starts its own.
+    Runs until SIGINT/SIGTERM."""
+    import signal
+    import threading
+
+    _logging(log_level)
+    from agentnet.zconf import open_session
+
+    zopts = _zopts(connect, list(listen or ["tcp/0.0.0.0:7447"]), zenoh_config, "router", multicast)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    with open_session(zopts) as z:
+        typer.echo(f"router {z.zid()} listening on {', '.join(zopts.listen)}", err=True)
+        while not done.wait(0.5):
+            if os.getppid() == 1:  # orphaned (its launcher is gone)
+                break
+    logging.shutdown()
+    os._exit(0)
+
+
+@app.command()
 def monitor(
     team: Annotated[str, typer.Option("--team", help="team to watch (the launcher prints it)")] = "default",
     kinds: Annotated[str, typer.Option("--keys", help="comma list of obs, msg, act, ctl, alive")]

@@ -148,6 +148,19 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     own_ep = free_tcp_endpoint()
     sim_opts = replace(zopts, listen=list(zopts.listen) + [own_ep] + list(monitor or []))
     agent_opts = replace(zopts, listen=[], connect=list(zopts.connect) + [own_ep])
+    topo = os.environ.get("AGENTNET_TOPOLOGY")
+    if topo == "router":
+        sim_opts = replace(sim_opts, mode="router", multicast=False)
+        agent_opts = replace(agent_opts, mode="client", multicast=False)
+    router = None
+    if topo == "xrouter":
+        router = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep,
+                                   *[a for e in (monitor or []) for a in ("--listen", e)]],
+                                  stdin=subprocess.DEVNULL, start_new_session=True)
+        from agentnet.zconf import wait_listening
+        wait_listening(own_ep)
+        sim_opts = replace(zopts, mode="client", connect=list(zopts.connect) + [own_ep], multicast=False)
+        agent_opts = replace(agent_opts, mode="client", multicast=False)
     procs = AgentProcs(sc.model, team, agent_opts, logs, log_level)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -182,6 +195,9 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         finished = True
     finally:
         codes = procs.close(own_exit=5.0 if finished else 0.0)
+        if router is not None:
+            _signal_group(router, signal.SIGTERM)
+            router.wait()
         if main:
             for s, h in old.items():
                 signal.signal(s, h)

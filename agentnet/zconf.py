@@ -86,3 +86,18 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     with socket.socket() as s:
         s.bind((host, 0))
         return f"tcp/{host}:{s.getsockname()[1]}"
+
+
+def wait_listening(endpoint: str, timeout: float = 10.0) -> bool:
+    """Wait until a tcp/HOST:PORT endpoint accepts connections."""
+    import time
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.02)
+    return False
