@@ -39,6 +39,7 @@ log = logging.getLogger("agentnet.agent")
 BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
 POLL_S = 0.5  # the main loop wakes at least this often (signals, parent check)
+EXPRESS_MSG = os.environ.get("AGENTNET_EXPRESS", "0") == "1"  # measurement knob (docs/RUNTIME.md)
 
 
 @dataclass
@@ -46,7 +47,7 @@ class Protocol:
     """Step-protocol settings, sent by the simulator in each ctl state snapshot."""
 
     mode: str = "lockstep"
-    comm_deadline_s: float = 0.1
+    comm_deadline_s: float = 0.5
     max_age: int = 0  # realtime: use a teammate's message up to this many ticks old
 
 
@@ -73,6 +74,8 @@ class Agent:
         self.run_id = None
         self.totals: Counter = Counter()  # every drop, for the exit summary
         self.outbox: list[tuple[str, bytes]] = []  # ("msg" | "act", payload), published by the main thread
+        self.msgs = None  # the msg/* subscriber, while this defender is in play
+        self.subscribed = False
         self._new_run()
 
     def _new_run(self) -> None:
@@ -87,6 +90,8 @@ class Agent:
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
         self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
         self.next_obs: wire.Obs | None = None  # an observation for the main thread to take
+        self.want_msgs = True  # a consumed defender unsubscribes from msg/* until the next game
+        self.start_ack: int | None = None  # a game start to acknowledge (once subscribed)
         self._idle()
 
     def _idle(self) -> None:
@@ -103,6 +108,7 @@ class Agent:
         with self.lock:
             fn(*args)
             if (self.next_obs is not None or self.outbox or self.stop or (self.obs is not None and not self.waiting)
+                    or self.start_ack is not None or self.want_msgs != self.subscribed
                     or self._next_timer() < self.sleep_until):
                 self.wake.set()
 
@@ -132,14 +138,16 @@ class Agent:
         t0 = time.monotonic()
         with open_session(self.zopts) as z:
             cb = zenoh.handlers.Callback
+            self.sub_msgs = lambda: z.declare_subscriber(k.msg("*"), cb(self._on_msg, indirect=False),
+                                                         allowed_origin=zenoh.Locality.REMOTE)
+            self.msgs = self.sub_msgs()
+            self.subscribed = True
             subs = [
                 z.declare_subscriber(k.obs(self.id), cb(self._on_obs, indirect=False)),
-                z.declare_subscriber(k.msg("*"), cb(self._on_msg, indirect=False),
-                                     allowed_origin=zenoh.Locality.REMOTE),
                 z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
                 z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
             ]
-            pubs = {"msg": z.declare_publisher(k.msg(self.id), express=True, congestion_control=BLOCK),
+            pubs = {"msg": z.declare_publisher(k.msg(self.id), express=EXPRESS_MSG, congestion_control=BLOCK),
                     "act": z.declare_publisher(k.act(self.id), express=True, congestion_control=BLOCK)}
             token = z.liveliness().declare_token(k.alive(self.id))
             log.info("agent %d up in %.2fs: team %s, model %s (width %d, fov %d), zid %s", self.id,
@@ -151,7 +159,7 @@ class Agent:
                     self._loop(pubs)
             finally:
                 token.undeclare()
-                for s in subs:
+                for s in subs + ([self.msgs] if self.msgs is not None else []):
                     s.undeclare()
         self._summary()
         return 0
@@ -167,10 +175,17 @@ class Agent:
                     self._take_obs(o)
                 self._maybe_act()
                 out, self.outbox = self.outbox, []
+                want, ack, self.start_ack = self.want_msgs, self.start_ack, None
                 self.sleep_until = min(next_poll, self._next_timer())
                 self.wake.clear()
             for kind, payload in out:
                 pubs[kind].put(payload)
+            if want != (self.msgs is not None):
+                self._resubscribe(want)
+            if ack is not None:  # after the subscription: the router has it before the simulator sees this
+                with self.lock:
+                    payload = wire.pack_act(self.last_tick, None, self.peers_mask(), {"run": self.run_id, "game": ack})
+                pubs["act"].put(payload)
             if not out:
                 self.wake.wait(max(self.sleep_until - time.monotonic(), 0.0))
             if time.monotonic() >= next_poll:
@@ -178,6 +193,16 @@ class Agent:
                 if self.parent_pid is not None and os.getppid() != self.parent_pid:
                     log.warning("agent %d: parent %d is gone, exiting", self.id, self.parent_pid)
                     self.stop = True
+
+    def _resubscribe(self, want: bool) -> None:
+        """A consumed defender stops hearing msg/* until the next game: fewer deliveries on a busy host."""
+        if want:
+            self.msgs = self.sub_msgs()
+        else:
+            self.msgs.undeclare()
+            self.msgs = None
+        with self.lock:
+            self.subscribed = want
 
     def _drop(self, reason: str, what: str) -> None:
         self.drops[reason] += 1
@@ -223,9 +248,11 @@ class Agent:
             self._state(m)
         elif kind == "start":  # ticks run on across games, so nothing needs clearing
             log.debug("agent %d: game %s starts", self.id, m.get("game"))
+            self.want_msgs, self.start_ack = True, m.get("game")
         elif kind == "out":
             if self.id in m.get("ids", ()):
                 log.info("agent %d: consumed at tick %s", self.id, m.get("tick"))
+                self.want_msgs = False
         elif kind == "end":
             self._report()
         elif kind == "shutdown":
@@ -240,7 +267,7 @@ class Agent:
             mode = m.get("mode", "lockstep")
             if mode not in ("lockstep", "realtime"):
                 raise ValueError(f"mode {mode!r}")
-            proto = Protocol(mode, float(m.get("comm_deadline_ms", 100)) / 1000.0, int(m.get("max_age", 0)))
+            proto = Protocol(mode, float(m.get("comm_deadline_ms", 500)) / 1000.0, int(m.get("max_age", 0)))
             base = LinkSpec.from_dict({**self.cli_link.to_dict(), **m.get("link", {})}, "ctl.link")
             rules = check_rules(list(m.get("links", [])), "ctl.links")
             seed = m.get("link_seed", self.inbound.seed)

@@ -1,15 +1,16 @@
 """`agentnet launch`: the simulator and N agent processes for one scenario, faults on schedule.
 
-The launcher opens the simulator's session in this process and starts each agent with subprocess
-(fork + exec, never a fork of this process after zenoh opened), each in its own process group,
-logging to <logs>/agent-<id>.log. Whatever happens (end, error, Ctrl-C, SIGTERM), every agent
-process group gets SIGTERM, then SIGKILL, before `launch` returns; agents also exit by themselves
-if the launcher disappears (--parent-pid).
+Topology: the launcher starts a zenoh router (`agentnet router`, its own process) on a free
+tcp/127.0.0.1 port; the simulator (a session in this process) and every agent connect to it as
+clients. Nothing depends on scouting, each agent sends a message once (the router fans it out, in
+Rust), and a monitor that connects to a --listen endpoint of the router sees the whole team. The
+user's --connect endpoints and zenoh config file go to the router, so it can bridge to other
+machines (docs/RUNTIME.md).
 
-Discovery on one machine: the launcher listens on a free tcp/127.0.0.1 port and the agents connect
-to it, so the simulator <-> agent links never depend on scouting; agents find each other by zenoh's
-multicast scouting and the launcher's gossip (docs/RUNTIME.md). User endpoints (--connect, a zenoh
-config file) apply to every session on top of that.
+Processes are started with subprocess (fork + exec, never a fork of this process after zenoh
+opened), each in its own process group, logging to <logs>/agent-<id>.log and router.log. Whatever
+happens (end, error, Ctrl-C, SIGTERM), every group gets SIGTERM, then SIGKILL, before `launch`
+returns; agents and the router also exit by themselves if the launcher disappears.
 """
 
 from __future__ import annotations
@@ -22,14 +23,17 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from agentnet.model import load_model
 from agentnet.scenario import Fault, Scenario, partition_rules
-from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session, wait_listening
 
 log = logging.getLogger("agentnet.launch")
+ROUTER_START_S = 20.0
+# One zenoh receive thread per process (zenoh's default is two): on 2 shared cores, fewer threads
+# contending for the GIL measured ~10% less CPU per step with 15 agents (docs/RUNTIME.md).
+ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
 
 class Interrupted(Exception):
@@ -43,6 +47,12 @@ class AgentProcs:
         self.model, self.team, self.zopts, self.logs, self.log_level = model, team, zopts, logs, log_level
         self.procs: dict[int, subprocess.Popen] = {}
         self.dead: list[subprocess.Popen] = []
+        self.router: subprocess.Popen | None = None
+
+    def start_router(self, cmd: list[str]) -> None:
+        with open(self.logs / "router.log", "ab") as out:
+            self.router = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                           start_new_session=True)
 
     def start(self, i: int) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", str(i), "--model", str(self.model),
@@ -90,6 +100,15 @@ class AgentProcs:
             p.wait()
         codes = {i: p.returncode for i, p in self.procs.items()}
         self.procs.clear()
+        if self.router is not None:  # last: the agents and the simulator talk through it
+            _signal_group(self.router, signal.SIGTERM)
+            try:
+                self.router.wait(grace)
+            except subprocess.TimeoutExpired:
+                pass
+            _signal_group(self.router, signal.SIGKILL)
+            self.router.wait()
+            self.router = None
         return codes
 
 
@@ -146,22 +165,15 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     logs = Path(logs or tempfile.mkdtemp(prefix=f"agentnet-{sc.name}-"))
     logs.mkdir(parents=True, exist_ok=True)
     own_ep = free_tcp_endpoint()
-    sim_opts = replace(zopts, listen=list(zopts.listen) + [own_ep] + list(monitor or []))
-    agent_opts = replace(zopts, listen=[], connect=list(zopts.connect) + [own_ep])
-    topo = os.environ.get("AGENTNET_TOPOLOGY")
-    if topo == "router":
-        sim_opts = replace(sim_opts, mode="router", multicast=False)
-        agent_opts = replace(agent_opts, mode="client", multicast=False)
-    router = None
-    if topo == "xrouter":
-        router = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep,
-                                   *[a for e in (monitor or []) for a in ("--listen", e)]],
-                                  stdin=subprocess.DEVNULL, start_new_session=True)
-        from agentnet.zconf import wait_listening
-        wait_listening(own_ep)
-        sim_opts = replace(zopts, mode="client", connect=list(zopts.connect) + [own_ep], multicast=False)
-        agent_opts = replace(agent_opts, mode="client", multicast=False)
-    procs = AgentProcs(sc.model, team, agent_opts, logs, log_level)
+    # The simulator and the agents are clients of the launcher's router; the user's endpoints and config
+    # file go to the router (to reach other machines) and the config file to every session.
+    client = ZenohOptions(connect=[own_ep], config_file=zopts.config_file, mode="client", multicast=False)
+    router_cmd = [sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep,
+                  *[a for e in list(zopts.listen) + list(monitor or []) for a in ("--listen", e)],
+                  *[a for e in zopts.connect for a in ("--connect", e)],
+                  *(["--zenoh-config", zopts.config_file] if zopts.config_file else [])]
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # this process's zenoh, if not started yet, and children
+    procs = AgentProcs(sc.model, team, client, logs, log_level)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -176,17 +188,22 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     runs = []
     finished = False
     try:
-        with open_session(sim_opts) as z:
+        procs.start_router(router_cmd)
+        if not wait_listening(own_ep, ROUTER_START_S):
+            raise RuntimeError(f"the launcher's zenoh router did not listen on {own_ep} within {ROUTER_START_S} s; "
+                               f"see {logs / 'router.log'}")
+        with open_session(client) as z:
             for i in sc.agents:
                 procs.start(i)
             points = sc.points()
             for j, (fld, value, link) in enumerate(points):
+                deadlines = {k: getattr(sc, k) for k in ("comm_deadline_ms", "act_deadline_ms")
+                             if getattr(sc, k) is not None}
                 cfg = SimConfig(team=team, n=sc.n, games=sc.games, seed=sc.seed, fov=fov, first_index=sc.first_index,
-                                mode=sc.mode, rate_hz=sc.rate_hz, start_timeout_s=sc.start_timeout_s,
-                                comm_deadline_ms=sc.comm_deadline_ms, act_deadline_ms=sc.act_deadline_ms,
+                                mode=sc.mode, rate_hz=sc.rate_hz, start_timeout_s=sc.start_timeout_s, **deadlines,
                                 max_age=sc.max_age, max_steps=sc.max_steps, link=link.to_dict(), links=sc.links,
-                                expect=sc.agents,
-                                record=record, shutdown=j == len(points) - 1, run_id=f"{team}-{j}")
+                                expect=sc.agents, record=record, shutdown=j == len(points) - 1,
+                                run_id=f"{team}-{j}")
                 prog = None if progress is None else (lambda d, g, j=j: progress(j, len(points), d, g))
                 res = SimService(z, cfg, on_step=faults, progress=prog).run()
                 if fld is not None:
@@ -195,9 +212,6 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         finished = True
     finally:
         codes = procs.close(own_exit=5.0 if finished else 0.0)
-        if router is not None:
-            _signal_group(router, signal.SIGTERM)
-            router.wait()
         if main:
             for s, h in old.items():
                 signal.signal(s, h)

@@ -56,8 +56,8 @@ class Scenario:
     agents: list[int] = field(default_factory=list)  # started at launch (default 0..n-1)
     mode: str = "lockstep"
     rate_hz: float = 100.0
-    comm_deadline_ms: float = 100.0
-    act_deadline_ms: float = 1000.0
+    comm_deadline_ms: float | None = None  # None: the simulator's default
+    act_deadline_ms: float | None = None
     max_age: int = 0
     start_timeout_s: float = 60.0
     max_steps: int = 1000  # a game's time limit, in steps of dt = 0.01
@@ -192,8 +192,8 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
         name=data.get("name", Path(where).stem), model=_resolve_model(data["model"], base), n=n, games=games,
         seed=data.get("seed", 0), first_index=data.get("first_index", 0), fov=data.get("fov"),
         team=data.get("team"), agents=agents, mode=data.get("mode", "lockstep"),
-        rate_hz=float(data.get("rate_hz", 100.0)), comm_deadline_ms=float(data.get("comm_deadline_ms", 100.0)),
-        act_deadline_ms=float(data.get("act_deadline_ms", 1000.0)), max_age=data.get("max_age", 0),
+        rate_hz=float(data.get("rate_hz", 100.0)), comm_deadline_ms=data.get("comm_deadline_ms"),
+        act_deadline_ms=data.get("act_deadline_ms"), max_age=data.get("max_age", 0),
         start_timeout_s=float(data.get("start_timeout_s", 60.0)), max_steps=data.get("max_steps", 1000), link=link,
         links=links, faults=faults,
         sweep_field=sweep_field, sweep_values=sweep_values, description=data.get("description", ""),

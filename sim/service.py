@@ -49,8 +49,11 @@ class SimConfig:
     mode: str = "lockstep"
     rate_hz: float = 100.0  # realtime
     start_timeout_s: float = 60.0
-    comm_deadline_ms: float = 100.0  # sent to agents
-    act_deadline_ms: float = 1000.0  # lockstep: how long to wait for actions
+    # Lockstep deadlines are generous: they only bite when a message or an action is really lost
+    # (emulated losses end the wait at once), and a short one turns scheduling hiccups of a loaded
+    # machine into misses that break reproducibility.
+    comm_deadline_ms: float = 500.0  # sent to agents: how long they wait for teammates' messages
+    act_deadline_ms: float = 2000.0  # lockstep: how long to wait for actions
     max_age: int = 0  # sent to agents: realtime freshness (ticks)
     link: dict = field(default_factory=dict)  # default link settings for the agents, LinkSpec fields
     links: list = field(default_factory=list)  # per-link rules
@@ -95,6 +98,7 @@ class SimService:
         self.peers: dict[int, int] = {}
         self.info: dict[int, dict] = {}  # agent -> latest status (model facts)
         self.synced: dict[int, str] = {}  # live agent -> run id of the snapshot it acknowledged
+        self.game_ack: dict[int, int] = {}  # agent -> last game start it acknowledged
         self.reports: dict[int, dict] = {}  # agent -> latest report (counters of this run)
         self.acts: dict[int, int] = {}
         self.awaited: set[int] = set()
@@ -128,12 +132,16 @@ class SimService:
                 self.peers[i] = a.peers
                 self.cv.notify_all()  # the mesh changed: wait_ready may be done
             if a.info is not None:
-                if "sent" in a.info:
-                    if a.info.get("run") == self.run_id:
+                run = a.info.get("run")
+                if "sent" in a.info:  # a report
+                    if run == self.run_id:
                         self.reports[i] = a.info
-                else:
-                    self.info[i] = a.info
-                    self.synced[i] = a.info.get("run")
+                else:  # a status: model facts, or a game start acknowledged
+                    if "model" in a.info:
+                        self.info[i] = a.info
+                    self.synced[i] = run
+                    if run == self.run_id and "game" in a.info:
+                        self.game_ack[i] = a.info["game"]
                 self.cv.notify_all()
             if a.action is None:
                 return
@@ -258,6 +266,7 @@ class SimService:
             state = initial_states(c.n, c.seed, [index])
             self.game, self.game_step = g, 0
             self._ctl("start", game=g, index=index, n=c.n)
+            self._wait_start(g)
             frames = [self._frame(state)] if c.record else None
             t0, c0 = time.monotonic(), time.process_time()
             steps = 0
@@ -298,6 +307,15 @@ class SimService:
         if c.record:
             out["traj"] = _stack(traj)
         return out
+
+    def _wait_start(self, g: int, timeout: float = 2.0) -> None:
+        """Every live, synced agent acknowledges the game start once it listens to msg/* again (a consumed
+        defender stops listening until the next game), so no first-step message is missed."""
+        with self.cv:
+            ok = self.cv.wait_for(lambda: all(self.game_ack.get(i) == g for i in self.alive
+                                              if self.synced.get(i) == self.run_id), timeout=timeout)
+        if not ok:
+            log.warning("game %d: not every agent acknowledged the start within %.1f s", g, timeout)
 
     def _frame(self, state) -> tuple:
         return (state.phi[0].copy(), state.d_alive[0].copy(), state.p[0].copy(), state.i_alive[0].copy())
