@@ -309,6 +309,31 @@ def demo(
 
 
 @app.command()
+def plot(
+    reports: Annotated[list[Path], typer.Argument(help="launch reports (--json) of sweep scenarios")],
+    out: Annotated[Path, typer.Option("--out", help="picture to write")] = Path("out/sweep.png"),
+    title: Annotated[str | None, typer.Option("--title")] = None,
+) -> None:
+    """Draw captures against the swept setting (e.g. drop rate), one line per report, with the expert on
+    the same games and the measured vs configured drop rate.
+
+    e.g. agentnet plot out/drop-plain.json out/drop-drop30.json --out out/drop-sweep.png
+    """
+    from agentnet.plotting import sweep_figure
+
+    reps = []
+    for p in reports:
+        try:
+            reps.append(json.loads(p.read_text()))
+        except (OSError, ValueError) as e:
+            _fail(f"{p}: cannot read a report ({e})")
+    try:
+        typer.echo(f"picture: {sweep_figure(reps, out, title)}")
+    except (ValueError, KeyError) as e:
+        _fail(str(e))
+
+
+@app.command()
 def router(
     listen: Listen = None, connect: Connect = None, zenoh_config: ZConfig = None,
     multicast: Multicast = False, log_level: LogLevel = "warning",

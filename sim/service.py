@@ -110,6 +110,7 @@ class SimService:
         self.events: list[dict] = []
         self.faults: list[dict] = []
         self.need_state = False
+        self.rt_next: float | None = None  # realtime: when the next tick goes out
         self.game = -1
         self.game_step = 0
         self.link = dict(cfg.link)
@@ -267,6 +268,7 @@ class SimService:
             self.game, self.game_step = g, 0
             self._ctl("start", game=g, index=index, n=c.n)
             self._wait_start(g)
+            self.rt_next = None
             frames = [self._frame(state)] if c.record else None
             t0, c0 = time.monotonic(), time.process_time()
             steps = 0
@@ -334,6 +336,12 @@ class SimService:
             self.acts = {}
             self.awaited = set(in_play.tolist()) & self.alive
         tick = self.tick
+        if c.mode == "realtime":  # a fixed schedule: tick k goes out at start + k / rate, whatever the agents do
+            period, now = 1.0 / c.rate_hz, time.monotonic()
+            if self.rt_next is None or now > self.rt_next + period:
+                self.rt_next = now  # first tick of a game, or too far behind: start the schedule again
+            elif now < self.rt_next:
+                time.sleep(self.rt_next - now)
         t0 = time.monotonic()
         for i in in_play:
             pubs[i].put(wire.pack_obs(tick, self.game, True, roster, self.ctl_seq, own[i].tobytes(),
@@ -344,13 +352,10 @@ class SimService:
                 self.cv.wait_for(lambda: len(self.acts) >= len(self.awaited), timeout=end - t0)
                 latency = time.monotonic() - t0
         else:
-            end = t0 + 1.0 / c.rate_hz
+            self.rt_next += period
             with self.cv:
-                self.cv.wait_for(lambda: len(self.acts) >= len(self.awaited), timeout=end - t0)
+                self.cv.wait_for(lambda: len(self.acts) >= len(self.awaited), timeout=self.rt_next - t0)
                 latency = time.monotonic() - t0
-            pause = end - time.monotonic()
-            if pause > 0:
-                time.sleep(pause)
         with self.cv:
             acts = dict(self.acts)
             missing = self.awaited - set(acts)
