@@ -33,7 +33,7 @@ import zenoh
 from agentnet import wire
 from agentnet.link import Inbound, LinkSpec, check_rules
 from agentnet.model import Model
-from agentnet.zconf import ZenohOptions, open_session
+from agentnet.zconf import ZenohOptions, effective_mode, open_session
 
 log = logging.getLogger("agentnet.agent")
 BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
@@ -76,6 +76,9 @@ class Agent:
         self.outbox: list[tuple[str, bytes]] = []  # ("msg" | "act", payload), published by the main thread
         self.msgs = None  # the msg/* subscriber, while this defender is in play
         self.subscribed = False
+        # Through a router, a re-declared subscriber is in place before the simulator sees the game-start
+        # acknowledgement that follows it; between peers it would race the teammates' first messages.
+        self.unsubscribe_out = effective_mode(self.zopts) == "client"
         self._new_run()
 
     def _new_run(self) -> None:
@@ -252,7 +255,7 @@ class Agent:
         elif kind == "out":
             if self.id in m.get("ids", ()):
                 log.info("agent %d: consumed at tick %s", self.id, m.get("tick"))
-                self.want_msgs = False
+                self.want_msgs = not self.unsubscribe_out
         elif kind == "end":
             self._report()
         elif kind == "shutdown":

@@ -191,10 +191,11 @@ def sim(
 
 def _progress_bar():
     """A rich progress bar over (sweep point, games done) callbacks; returns (callback, context)."""
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   transient=True)
+                   transient=True, console=Console(stderr=True))
     tasks: dict[int, int] = {}
 
     def cb(point: int, points: int, done: int, games: int) -> None:
@@ -217,9 +218,17 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     except ScenarioError as e:
         _fail(str(e))
     cb, bar = _progress_bar()
+
+    def started(team: str, logdir: Path) -> None:
+        bar.console.print(f"team {team}, agent logs in {logdir}", style="dim", soft_wrap=True)
+        for ep in monitor:
+            bar.console.print(f"watch it: agentnet monitor --team {team} --connect {ep} --no-multicast", style="dim",
+                              soft_wrap=True)
+
     try:
         with bar:
-            return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb)
+            return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb,
+                          on_start=started)
     except ModelError as e:
         _fail(str(e))
     except Interrupted as e:

@@ -153,9 +153,11 @@ class _Faults:
 
 
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
-           logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None) -> dict:
+           logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
+           on_start=None) -> dict:
     """Run a scenario to the end and return its report: the results dict of DESIGN.md section 7 (one per
-    sweep point under "sweep"). `monitor`: extra endpoints this session listens on, for outside sessions."""
+    sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
+    `on_start(team, logs)` is called once the router is up."""
     from sim.service import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
@@ -192,6 +194,8 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         if not wait_listening(own_ep, ROUTER_START_S):
             raise RuntimeError(f"the launcher's zenoh router did not listen on {own_ep} within {ROUTER_START_S} s; "
                                f"see {logs / 'router.log'}")
+        if on_start is not None:
+            on_start(team, logs)
         with open_session(client) as z:
             for i in sc.agents:
                 procs.start(i)

@@ -72,6 +72,12 @@ def make_config(opts: ZenohOptions) -> zenoh.Config:
     return conf
 
 
+def effective_mode(opts: ZenohOptions) -> str:
+    """peer, client or router, as the session will open."""
+    mode = json.loads(make_config(opts).get_json("mode"))
+    return mode or "peer"
+
+
 def open_session(opts: ZenohOptions | None = None) -> zenoh.Session:
     """Open a Zenoh session as configured. Close it explicitly (or use `with`)."""
     global _log_ready
