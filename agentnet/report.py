@@ -30,7 +30,13 @@ def summary(res: dict) -> str:
     if res.get("drops"):
         lines.append("drops: " + ", ".join(f"{k} {v}" for k, v in res["drops"].items()))
     for f in res.get("faults", []):
-        lines.append(f"fault: {f}")
+        what = ", ".join(f"{k} {v}" for k, v in f.items() if k not in ("kind", "game", "step") and
+                         not k.startswith("applied"))
+        lines.append(f"fault: {f['kind']} at game {f['game']} step {f['step']}" + (f" ({what})" if what else ""))
+    seen = [e for e in res.get("events", []) if e.get("event") in ("join", "leave") and e.get("game", -1) >= 0]
+    if seen:
+        lines.append("liveliness: " + "; ".join(f"agent {e['agent']} {e['event']} at game {e['game']} step {e['step']}"
+                                               for e in seen))
     return "\n".join(lines)
 
 

@@ -43,6 +43,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--model", default=None, help="default: models/fov180-w2, else an untrained stand-in")
     ap.add_argument("--drop", type=float, default=0.0)
+    ap.add_argument("--compare", action="store_true",
+                    help="also play the same games in-process as trainer eval does and report the agreement")
     args = ap.parse_args()
     model = Path(args.model) if args.model else ROOT / "models" / "fov180-w2"
     if not (model / "manifest.json").is_file():
@@ -68,7 +70,23 @@ def main() -> None:
         "wall_s": round(wall, 2), "cpus": os.cpu_count(), "loadavg_before": [round(x, 2) for x in load0],
         "loadavg_after": [round(x, 2) for x in os.getloadavg()],
     }
+    if args.compare:
+        out["trainer_eval_agreement"] = agreement(model, rep, args)
     print(json.dumps(out, indent=1))
+
+
+def agreement(model: Path, rep: dict, args) -> dict:
+    """Per-game captures of the launch against trainer eval's batched psi/mu on the same games."""
+    from agentnet.model import load_model
+    from sim.rollout import rollout
+    from trainer.evaluate import team_policy
+
+    m = load_model(model)
+    per = rep["results"][0]["per_game"]
+    ref = rollout(args.n, args.seed, indices=[g["index"] for g in per], policy=team_policy(m.psi, m.mu), fov=m.fov)
+    same = [int(g["policy"]) == int(c) for g, c in zip(per, ref.captures, strict=True)]
+    return {"games": len(same), "same_captures": sum(same), "fraction": sum(same) / len(same),
+            "runtime_mean": float(np.mean([g["policy"] for g in per])), "eval_mean": float(ref.captures.mean())}
 
 
 if __name__ == "__main__":

@@ -110,6 +110,7 @@ class SimService:
         self.events: list[dict] = []
         self.faults: list[dict] = []
         self.need_state = False
+        self.over = False
         self.rt_next: float | None = None  # realtime: when the next tick goes out
         self.game = -1
         self.game_step = 0
@@ -171,8 +172,9 @@ class SimService:
                 self.alive.discard(i)
                 self.awaited.discard(i)
                 self.synced.pop(i, None)
-            self.events.append({"agent": i, "event": "join" if up else "leave", "tick": self.tick,
-                                "game": self.game, "step": self.game_step})
+            if not self.over:  # the leaves after the shutdown are no news
+                self.events.append({"agent": i, "event": "join" if up else "leave", "tick": self.tick,
+                                    "game": self.game, "step": self.game_step})
             self.cv.notify_all()
         log.info("agent %d %s (tick %d)", i, "joined" if up else "left", self.tick)
 
@@ -295,6 +297,7 @@ class SimService:
             if self.progress is not None:
                 self.progress(g + 1, c.games)
         self._collect_reports()
+        self.over = True
         if c.shutdown:
             self._ctl("shutdown")
         expert = rollout(c.n, c.seed, indices=indices, policy="expert", max_time=c.max_steps * DT).captures
