@@ -124,6 +124,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iters, eta_min=cfg.lr * 0.05)
     pool = Pool()
     start, elapsed = 0, 0.0
+    command = command or shlex.join(sys.argv)
+    first_command = command  # a resumed run keeps the command that started it
     ema_loss, ema_acc = None, None
     ckpt = out / "ckpt.pt"
     if resume and ckpt.exists():
@@ -140,6 +142,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
         torch.set_rng_state(st["torch_rng"])
         start, elapsed = st["it"], st["elapsed"]
         ema_loss, ema_acc = st.get("ema", (None, None))
+        first_command = st.get("command", first_command)
     weights = size_weights(cfg.n_max, cfg.size_bias)
     dagger_at = {int(cfg.iters * (k + 1) / (cfg.dagger + 1)): k for k in range(cfg.dagger)}
     log = open(out / "log.jsonl", "a")
@@ -148,7 +151,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     def save(it: int) -> None:
         torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
                     "pool": pool.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "it": it, "elapsed": time.perf_counter() - t0, "cfg": asdict(cfg),
+                    "it": it, "elapsed": time.perf_counter() - t0, "cfg": asdict(cfg), "command": first_command,
                     "ema": (ema_loss, ema_acc)}, ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
 
@@ -160,6 +163,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     net.train()
     with prog:
         task = prog.add_task("train", total=cfg.iters, completed=start, info="")
+        done = cfg.iters
         for it in range(start, cfg.iters):
             if it in dagger_at:
                 added = collect(net, cfg, dagger_at[it], pool, weights)
@@ -206,15 +210,16 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             if (it + 1) % cfg.ckpt_every == 0:
                 save(it + 1)
             if minutes is not None and time.perf_counter() - t0 > minutes * 60:
-                save(it + 1)
-                log.close()
-                print(f"stopped at {it + 1}/{cfg.iters} after {minutes} min; rerun the same command to resume")
-                return net
-    save(cfg.iters)
+                done = it + 1
+                print(f"stopped at {done}/{cfg.iters} after {minutes} min; exported; rerun without --minutes "
+                      "to resume")
+                break
+    save(done)
     log.close()
     net.eval()
     extra = {
-        "training": {"command": command or shlex.join(sys.argv), "seed": cfg.seed, "iters": cfg.iters,
+        "training": {"command": first_command, "resumed_with": command if command != first_command else None,
+                     "seed": cfg.seed, "iters": done, "iters_planned": cfg.iters,
                      "wall_s": round(time.perf_counter() - t0, 1), "params": param_count(net),
                      "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
     }
