@@ -110,16 +110,36 @@ class Agent:
     def _event(self, fn, *args) -> None:
         with self.lock:
             fn(*args)
-            if (self.next_obs is not None or self.outbox or self.stop or (self.obs is not None and not self.waiting)
-                    or self.start_ack is not None or self.want_msgs != self.subscribed
-                    or self._next_timer() < self.sleep_until):
-                self.wake.set()
+            self._wake_if_due()
 
     def _on_obs(self, s: zenoh.Sample) -> None:
         self._event(self._obs, s.payload.to_bytes())
 
-    def _on_msg(self, s: zenoh.Sample) -> None:
-        self._event(self._msg, str(s.key_expr), s.payload.to_bytes(), time.monotonic())
+    def _pumped(self, sub):
+        """Messages come through a zenoh channel, drained by a thread of their own: zenoh's network thread
+        never waits for the GIL, and one wake-up takes every message that has arrived."""
+        threading.Thread(target=self._pump, args=(sub.handler,), daemon=True, name="msgs").start()
+        return sub
+
+    def _pump(self, handler) -> None:
+        try:
+            while True:
+                batch = [handler.recv()]
+                while (s := handler.try_recv()) is not None:
+                    batch.append(s)
+                now = time.monotonic()
+                with self.lock:
+                    for s in batch:
+                        self._msg(str(s.key_expr), s.payload.to_bytes(), now)
+                    self._wake_if_due()
+        except zenoh.ZError:  # undeclared: the channel is closed
+            pass
+
+    def _wake_if_due(self) -> None:
+        if (self.next_obs is not None or self.outbox or self.stop or (self.obs is not None and not self.waiting)
+                or self.start_ack is not None or self.want_msgs != self.subscribed
+                or self._next_timer() < self.sleep_until):
+            self.wake.set()
 
     def _on_ctl(self, s: zenoh.Sample) -> None:
         self._event(self._ctl, s.payload.to_bytes())
@@ -141,8 +161,8 @@ class Agent:
         t0 = time.monotonic()
         with open_session(self.zopts) as z:
             cb = zenoh.handlers.Callback
-            self.sub_msgs = lambda: z.declare_subscriber(k.msg("*"), cb(self._on_msg, indirect=False),
-                                                         allowed_origin=zenoh.Locality.REMOTE)
+            self.sub_msgs = lambda: self._pumped(z.declare_subscriber(k.msg("*"), zenoh.handlers.FifoChannel(1024),
+                                                                      allowed_origin=zenoh.Locality.REMOTE))
             self.msgs = self.sub_msgs()
             self.subscribed = True
             subs = [
