@@ -39,7 +39,6 @@ log = logging.getLogger("agentnet.agent")
 BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
 POLL_S = 0.5  # the main loop wakes at least this often (signals, parent check)
-EXPRESS_MSG = os.environ.get("AGENTNET_EXPRESS", "0") == "1"  # measurement knob (docs/RUNTIME.md)
 
 
 @dataclass
@@ -115,9 +114,11 @@ class Agent:
     def _on_obs(self, s: zenoh.Sample) -> None:
         self._event(self._obs, s.payload.to_bytes())
 
-    def _pumped(self, sub):
-        """Messages come through a zenoh channel, drained by a thread of their own: zenoh's network thread
-        never waits for the GIL, and one wake-up takes every message that has arrived."""
+    def _subscribe_msgs(self, z: zenoh.Session):
+        """Teammates' messages come through a zenoh channel, drained by a thread of their own: zenoh's network
+        thread never waits for the GIL, and one wake-up takes every message that has arrived."""
+        sub = z.declare_subscriber(self.keys.msg("*"), zenoh.handlers.FifoChannel(1024),
+                                   allowed_origin=zenoh.Locality.REMOTE)
         threading.Thread(target=self._pump, args=(sub.handler,), daemon=True, name="msgs").start()
         return sub
 
@@ -161,16 +162,16 @@ class Agent:
         t0 = time.monotonic()
         with open_session(self.zopts) as z:
             cb = zenoh.handlers.Callback
-            self.sub_msgs = lambda: self._pumped(z.declare_subscriber(k.msg("*"), zenoh.handlers.FifoChannel(1024),
-                                                                      allowed_origin=zenoh.Locality.REMOTE))
-            self.msgs = self.sub_msgs()
+            self.z = z
+            self.msgs = self._subscribe_msgs(z)
             self.subscribed = True
             subs = [
                 z.declare_subscriber(k.obs(self.id), cb(self._on_obs, indirect=False)),
                 z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
                 z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
             ]
-            pubs = {"msg": z.declare_publisher(k.msg(self.id), express=EXPRESS_MSG, congestion_control=BLOCK),
+            # Messages are not express, so the router may batch them; actions are (the simulator waits on them).
+            pubs = {"msg": z.declare_publisher(k.msg(self.id), congestion_control=BLOCK),
                     "act": z.declare_publisher(k.act(self.id), express=True, congestion_control=BLOCK)}
             token = z.liveliness().declare_token(k.alive(self.id))
             log.info("agent %d up in %.2fs: team %s, model %s (width %d, fov %d), zid %s", self.id,
@@ -220,7 +221,7 @@ class Agent:
     def _resubscribe(self, want: bool) -> None:
         """A consumed defender stops hearing msg/* until the next game: fewer deliveries on a busy host."""
         if want:
-            self.msgs = self.sub_msgs()
+            self.msgs = self._subscribe_msgs(self.z)
         else:
             self.msgs.undeclare()
             self.msgs = None

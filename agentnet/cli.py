@@ -345,7 +345,10 @@ def plot(
 @app.command()
 def router(
     listen: Listen = None, connect: Connect = None, zenoh_config: ZConfig = None,
-    multicast: Multicast = False, log_level: LogLevel = "warning",
+    multicast: Multicast = False,
+    parent_pid: Annotated[int | None, typer.Option("--parent-pid", help="exit when this parent process is gone")]
+    = None,
+    log_level: LogLevel = "warning",
 ) -> None:
     """A Zenoh router: agents, the simulator and monitors connect to it (--connect) and it forwards
     between them. Use one per site when the team spans machines; `agentnet launch` starts its own.
@@ -363,7 +366,7 @@ def router(
     with open_session(zopts) as z:
         typer.echo(f"router {z.zid()} listening on {', '.join(zopts.listen)}", err=True)
         while not done.wait(0.5):
-            if os.getppid() == 1:  # orphaned (its launcher is gone)
+            if parent_pid is not None and os.getppid() != parent_pid:  # its launcher is gone
                 break
     logging.shutdown()
     os._exit(0)

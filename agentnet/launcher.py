@@ -170,7 +170,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     # The simulator and the agents are clients of the launcher's router; the user's endpoints and config
     # file go to the router (to reach other machines) and the config file to every session.
     client = ZenohOptions(connect=[own_ep], config_file=zopts.config_file, mode="client", multicast=False)
-    router_cmd = [sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep,
+    router_cmd = [sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep, "--parent-pid", str(os.getpid()),
                   *[a for e in list(zopts.listen) + list(monitor or []) for a in ("--listen", e)],
                   *[a for e in zopts.connect for a in ("--connect", e)],
                   *(["--zenoh-config", zopts.config_file] if zopts.config_file else [])]

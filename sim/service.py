@@ -205,18 +205,15 @@ class SimService:
         self.faults.append({**fault, "applied_tick": self.tick + 1, "applied_game": self.game,
                             "applied_step": self.game_step})
 
-    def ready(self, ids) -> bool:
-        """All `ids` alive with the current snapshot, and every live agent hears every other."""
-        with self.cv:
-            return self._ready(set(ids))
-
     def _ready(self, ids: set[int]) -> bool:
+        """All `ids` alive with the current snapshot, and every live agent hears every other."""
         if not ids <= self.alive or any(self.synced.get(i) != self.run_id for i in ids):
             return False
         everyone = self.alive & set(range(self.cfg.n))
         return all(wire.mask(everyone - {a}) & ~self.peers.get(a, 0) == 0 for a in everyone)
 
     def wait_ready(self, ids, timeout: float) -> bool:
+        """Wait until `ids` are ready (re-sending the snapshot now and then); False at the timeout."""
         ids = set(ids)
         end = time.monotonic() + timeout
         next_state = 0.0
@@ -237,10 +234,8 @@ class SimService:
     def run(self) -> dict:
         c, k = self.cfg, self.keys
         cb = zenoh.handlers.Callback
-        subs = [z_sub for z_sub in (
-            self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
-            self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
-        )]
+        subs = [self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
+                self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True)]
         pubs = [self.z.declare_publisher(k.obs(i), express=True, congestion_control=BLOCK) for i in range(c.n)]
         try:
             return self._run(pubs)
@@ -306,7 +301,8 @@ class SimService:
         out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
         out["fault_wait_s"] = round(fault_s, 3)
         agents_cpu = sum(float(r.get("cpu_s", 0.0)) for r in self.reports.values())
-        # CPU time (all processes of the team) per step: a figure that other load on the machine does not move
+        # CPU time per step of the simulator process and of all agents: other load on the machine moves it far
+        # less than steps/s
         out["cpu_ms_per_step"] = {"simulator": 1000 * cpu_s / max(steps_total, 1),
                                   "agents": 1000 * agents_cpu / max(steps_total, 1)}
         if c.record:

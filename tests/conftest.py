@@ -30,16 +30,18 @@ def team() -> str:
 
 
 def _children_agents() -> list[int]:
-    """Agent processes started for this test process (they carry --parent-pid <our pid>)."""
+    """Processes started for this test process: its children (agents, routers, CLI runs), and any process
+    that still names it with --parent-pid."""
     me, out = str(os.getpid()), []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
+            ppid = (d / "stat").read_text().rsplit(")", 1)[1].split()[1]
             cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
+        except (OSError, IndexError):
             continue
-        if b"run" in cmd and b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1].decode() == me:
+        if ppid == me or (b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1].decode() == me):
             out.append(int(d.name))
     return out
 

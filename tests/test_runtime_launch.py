@@ -149,6 +149,7 @@ def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team)
 
 
 def _agents_of(pid: int) -> list[int]:
+    """The agent and router processes a launcher started (they name it with --parent-pid)."""
     out = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
@@ -174,7 +175,7 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
             if len(logs) == 3 and all("up in" in f.read_text() for f in logs):
                 break
             time.sleep(0.1)
-        assert len(_agents_of(p.pid)) == 3
+        assert len(_agents_of(p.pid)) == 3 + 1  # the agents and the router
         time.sleep(1.0)
         p.send_signal(sig)
         out = p.communicate(timeout=30)[0].decode()
