@@ -1,4 +1,4 @@
-"""The `agentnet` command line: run, sim, launch, demo, monitor, plot.
+"""The `agentnet` command line: run, sim, launch, demo, plot, router, monitor.
 
 Heavy modules (torch, numpy, the simulator) are imported inside the commands that need them, so
 `agentnet --help` and `agentnet monitor` start fast.
@@ -257,16 +257,17 @@ def launch(
     logs: Annotated[Path | None, typer.Option("--logs", help="folder for the agents' logs (default: a temp dir)")]
     = None,
     traj: Annotated[Path | None, typer.Option("--traj", help="write the (first run's) trajectory .npz here")] = None,
-    connect: Connect = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None, multicast: Multicast = None,
-    log_level: LogLevel = "warning",
+    connect: Connect = None, zenoh_config: ZConfig = None, log_level: LogLevel = "warning",
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
-    --listen ENDPOINT (e.g. tcp/127.0.0.1:7600) lets an outside Zenoh session connect and watch
-    agentnet/<team>/** live (see `agentnet monitor`). No process is left behind, even on Ctrl-C.
+    The launcher starts its own Zenoh router; the simulator and the agents are its clients. --listen
+    ENDPOINT (e.g. tcp/127.0.0.1:7600) makes the router listen there too, so an outside Zenoh session can
+    connect and watch agentnet/<team>/** live (see `agentnet monitor`); --connect makes it join another
+    router or peer. No process is left behind, even on Ctrl-C.
     """
     _logging(log_level)
-    zopts = _zopts(connect, None, zenoh_config, zenoh_mode, multicast)
+    zopts = _zopts(connect, None, zenoh_config, None, None)
     rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level)
     if traj is not None:
         import numpy as np
@@ -287,9 +288,12 @@ def demo(
     out: Annotated[Path, typer.Option("--out", help="folder for demo.png and demo.json")] = Path("out/demo"),
     log_level: LogLevel = "warning",
 ) -> None:
-    """The main job: the shipped 180-degree model as 7 agent processes vs 7 intruders, on clean links and
-    with 30% of the messages dropped. Prints expert vs team captures and link statistics, and draws one
-    game under both conditions (OUT/demo.png). Nothing to configure; about half a minute."""
+    """The main job: the shipped model as 7 agent processes, clean links vs 30% drop.
+
+    7 defenders vs 7 intruders on 5 seeded games, once on clean links and once with 30% of the messages
+    dropped. Prints expert vs team captures and link statistics, and draws one game under both conditions
+    (OUT/demo.png). Nothing to configure; about half a minute.
+    """
     _logging(log_level)
     from agentnet.demo import DEMO_SCENARIO, find_model, picture, table
     from agentnet.model import ModelError

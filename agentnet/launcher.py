@@ -32,7 +32,8 @@ from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session, wait_l
 log = logging.getLogger("agentnet.launch")
 ROUTER_START_S = 20.0
 # One zenoh receive thread per process (zenoh's default is two): on 2 shared cores, fewer threads
-# contending for the GIL measured ~10% less CPU per step with 15 agents (docs/RUNTIME.md).
+# contending for the GIL measured less CPU per step with 15 agents (docs/RUNTIME.md). Set for the
+# children, and for this process if its zenoh runtime has not started yet; ZENOH_RUNTIME wins if set.
 ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
 
@@ -41,7 +42,7 @@ class Interrupted(Exception):
 
 
 class AgentProcs:
-    """The agent processes of one launch."""
+    """The processes of one launch: the agents and the router."""
 
     def __init__(self, model: Path, team: str, zopts: ZenohOptions, logs: Path, log_level: str = "info"):
         self.model, self.team, self.zopts, self.logs, self.log_level = model, team, zopts, logs, log_level
@@ -73,9 +74,6 @@ class AgentProcs:
         _signal_group(p, signal.SIGKILL)
         p.wait()
         self.dead.append(p)
-
-    def running(self) -> list[int]:
-        return sorted(i for i, p in self.procs.items() if p.poll() is None)
 
     def close(self, own_exit: float = 0.0, grace: float = 3.0) -> dict[int, int | None]:
         """Stop everything: let the agents exit by themselves for `own_exit` seconds (after a ctl
