@@ -4,11 +4,12 @@ Per tick: take obs/<id>, publish psi's w-byte message on msg/<id>, gather the st
 the teammates in play that liveliness says are alive until the comm deadline, run mu on what
 arrived (own message included) and publish the action on act/<id>.
 
-Threads. Zenoh callbacks (indirect=False: on zenoh's own threads, no extra hop) decode, run the
-link emulation and file each message under a lock; they wake the main thread only when there is
-work: an observation to take, the last awaited message in, an earlier timer. The main thread runs
-psi and mu and publishes, outside the lock. So a step costs about two main-thread wake-ups, not one
-per message.
+Threads. Teammates' messages arrive through a zenoh channel drained by a thread of its own; the
+observation, ctl and liveliness callbacks run on zenoh's thread (indirect=False). Both decode, run
+the link emulation and file what arrived under one lock, and wake the main thread only when there
+is work: an observation to take, the last awaited message in, an earlier timer. The main thread
+runs psi and mu (under the lock, which is never held across a put) and publishes. So a step costs
+about two main-thread wake-ups, not one per message.
 
 Emulated links (agentnet.link) act where a message arrives. In lockstep, a message the link drops
 (or delays past the deadline) ends the wait for it at once: the outcome is what a real loss gives at
@@ -18,6 +19,7 @@ the deadline, without sitting the deadline out.
 from __future__ import annotations
 
 import heapq
+import itertools
 import logging
 import os
 import signal
@@ -62,7 +64,7 @@ class Agent:
         self.zopts = zopts or ZenohOptions()
         self.cli_link = (link or LinkSpec()).validate("--link")
         self.parent_pid = parent_pid
-        self.lock = threading.Lock()  # guards everything below; held briefly, never across torch or a put
+        self.lock = threading.Lock()  # guards the state below; never held across a zenoh call
         self.wake = threading.Event()
         self.sleep_until = 0.0
         self.stop = False
@@ -89,6 +91,7 @@ class Agent:
         self.last_tick = self.game = -1
         self.box: dict[int, dict[int, bytes]] = {}  # sender -> tick -> message
         self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
+        self.order = itertools.count()  # n: ties in the heap go in arrival order
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
         self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
         self.next_obs: wire.Obs | None = None  # an observation for the main thread to take
@@ -417,7 +420,7 @@ class Agent:
             if d == 0.0:
                 self._deliver(s, tick, m)
             else:
-                heapq.heappush(self.pending, (arrived + d, id(m) + len(self.pending), s, tick, m))
+                heapq.heappush(self.pending, (arrived + d, next(self.order), s, tick, m))
         if self.pending and self.proto.mode == "lockstep" and tick == self.tick and self.obs is not None:
             self._late_pending(time.monotonic())
 
