@@ -49,6 +49,7 @@ class AgentProcs:
         self.procs: dict[int, subprocess.Popen] = {}
         self.dead: list[subprocess.Popen] = []
         self.router: subprocess.Popen | None = None
+        self.router_cpu_s: float | None = None
 
     def start_router(self, cmd: list[str]) -> None:
         with open(self.logs / "router.log", "ab") as out:
@@ -99,6 +100,7 @@ class AgentProcs:
         codes = {i: p.returncode for i, p in self.procs.items()}
         self.procs.clear()
         if self.router is not None:  # last: the agents and the simulator talk through it
+            self.router_cpu_s = _cpu_seconds(self.router.pid)
             _signal_group(self.router, signal.SIGTERM)
             try:
                 self.router.wait(grace)
@@ -108,6 +110,15 @@ class AgentProcs:
             self.router.wait()
             self.router = None
         return codes
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a live process (Linux /proc), or None."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
@@ -224,4 +235,5 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     report["logs"] = str(logs)
     report["wall_s"] = round(time.monotonic() - t0, 2)
     report["agent_exit_codes"] = {str(i): c for i, c in codes.items()}
+    report["router_cpu_s"] = procs.router_cpu_s  # the whole launch, start-up included
     return report
