@@ -417,7 +417,8 @@ class SimService:
             "results": [{
                 "n": c.n, "games": len(per_game), "expert_captures": float(exp.mean()),
                 "policy_captures": float(pol.mean()),
-                "ratio": float(pol.sum() / exp.sum()) if exp.sum() else None, "per_game": per_game,
+                "ratio": float(pol.sum() / exp.sum()) if exp.sum() else (1.0 if not pol.sum() else None),
+                "per_game": per_game,
             }],
             "steps": steps_total,
             "steps_per_s": steps_total / play_s if play_s > 0 else None,
