@@ -281,7 +281,7 @@ class Agent:
                 log.info("agent %d: consumed at tick %s", self.id, m.get("tick"))
                 self.want_msgs = not self.unsubscribe_out
         elif kind == "end":
-            self._report()
+            self._report(m.get("game"))
         elif kind == "shutdown":
             log.info("agent %d: simulator shutdown", self.id)
             self.stop = True
@@ -316,11 +316,13 @@ class Agent:
         if self.held_obs is not None and self.held_obs[1].ctl_seq <= self.state_seq:
             self.next_obs, self.held_obs = self.held_obs[1], None
 
-    def _report(self) -> None:
+    def _report(self, game) -> None:
+        """The run's counters so far, answering the end of `game`."""
         st = self.inbound.stats()
-        info = {"run": self.run_id, "sent": self.sent, "sent_bytes": self.sent_bytes, "delivered": self.delivered,
-                "acted": self.acted, "link_offered": st["offered"], "link_dropped": st["dropped"],
-                "link_expected_drops": st["expected_drops"], "link_duplicated": st["duplicated"],
+        info = {"run": self.run_id, "game": game, "sent": self.sent, "sent_bytes": self.sent_bytes,
+                "delivered": self.delivered, "acted": self.acted, "link_offered": st["offered"],
+                "link_dropped": st["dropped"], "link_expected_drops": st["expected_drops"],
+                "link_duplicated": st["duplicated"],
                 "links": st["per_sender"], "drops": dict(self.drops)}
         if self.cpu0 is not None:
             info["cpu_s"] = time.process_time() - self.cpu0
@@ -411,7 +413,7 @@ class Agent:
         if tick < self.last_tick - self.proto.max_age or tick > self.last_tick + 1000:
             self._drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
             return
-        copies = self.inbound.link(s).offer()
+        copies = self.inbound.link(s).offer(tick)
         if not copies:
             self._drop("link_drop", f"msg from {s} tick {tick}")
             self._lose(s, tick)

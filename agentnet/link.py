@@ -1,7 +1,7 @@
 """Lossy-link emulation (DESIGN.md section 6), applied where a message arrives.
 
-Radio loss is per receiver, so a link is one (sender -> receiver) pair with its own seeded random
-stream: a run is reproducible and one link's losses do not shift another's. Per message, a link
+Radio loss is per receiver, so a link is one (sender -> receiver) pair with its own seeded draws: a
+run is reproducible and one link's losses do not shift another's. Per message, a link
 decides drop or deliver, the delay (latency + uniform jitter), a duplicate copy, and a reorder
 (the message is held back `reorder_ms` so later ones overtake it).
 
@@ -15,7 +15,6 @@ A partition is drop 1.0 between groups.
 
 from __future__ import annotations
 
-import random
 from dataclasses import asdict, dataclass, fields, replace
 
 LOSS_MODELS = ("independent", "gilbert")
@@ -99,55 +98,84 @@ def check_rules(rules: list, where: str = "links") -> list[dict]:
     return rules
 
 
+_M64 = (1 << 64) - 1
+
+
+def _mix(x: int) -> int:
+    """splitmix64's finalizer: a well-spread 64-bit hash."""
+    x = (x + 0x9E3779B97F4A7C15) & _M64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
+    return x ^ (x >> 31)
+
+
 class Link:
-    """One emulated (sender -> receiver) link with its own random stream."""
+    """One emulated (sender -> receiver) link.
+
+    Every random draw is a hash of (seed, sender, receiver, tick, draw), so the fate of the message of
+    tick t never depends on which other messages the receiver happened to see (a consumed or restarted
+    agent, a late joiner). The Gilbert-Elliott chain steps once per tick, over skipped ticks too.
+    """
+
+    CATCH_UP = 10_000  # a chain further behind than this restarts from its long-run state
 
     def __init__(self, spec: LinkSpec, seed: int, sender: int, receiver: int):
         self.spec = spec
-        self.rng = random.Random(f"agentnet-link:{seed}:{sender}:{receiver}")
-        self.bad = False  # Gilbert-Elliott state
+        self.key = _mix(_mix(_mix(seed & _M64) ^ (sender + 1)) ^ (receiver + 1) << 8)
+        self.bad = False  # Gilbert-Elliott state at state_tick
+        self.state_tick = -1
+        self.auto = 0  # the next tick for offer() calls that give none
         self.offered = 0
         self.dropped = 0
         self.duplicated = 0
         self.expected = 0.0  # sum of the configured drop over offered messages
 
-    def _lost(self) -> bool:
-        s, u = self.spec, self.rng.random()
+    def _u(self, tick: int, draw: int) -> float:
+        return _mix(self.key ^ _mix((tick << 4) + draw)) / 18446744073709551616.0  # 2**64
+
+    def _lost(self, tick: int) -> bool:
+        s = self.spec
         if s.loss == "independent":
-            return u < s.drop
-        if s.drop >= 1.0:
-            self.bad = True
-        elif s.drop <= 0.0:
-            self.bad = False
-        elif self.bad:
-            self.bad = u >= 1.0 / s.burst
-        else:
-            self.bad = u < s.drop / (1.0 - s.drop) / s.burst
+            return self._u(tick, 0) < s.drop
+        if s.drop >= 1.0 or s.drop <= 0.0:
+            self.bad, self.state_tick = s.drop >= 1.0, max(self.state_tick, tick)
+            return self.bad
+        if tick > self.state_tick:
+            go_bad, stay_bad = s.drop / (1.0 - s.drop) / s.burst, 1.0 - 1.0 / s.burst
+            first = max(self.state_tick + 1, tick - self.CATCH_UP)
+            if first > self.state_tick + 1:
+                self.bad = self._u(first, 1) < s.drop
+            for t in range(first, tick + 1):
+                self.bad = self._u(t, 0) < (stay_bad if self.bad else go_bad)
+            self.state_tick = tick
         return self.bad
 
-    def _delay(self) -> float:
+    def _delay(self, tick: int, copy: int) -> float:
         s = self.spec
         d = s.latency_ms
         if s.jitter_ms:
-            d += self.rng.uniform(-s.jitter_ms, s.jitter_ms)
-        if s.reorder and self.rng.random() < s.reorder:
+            d += (2.0 * self._u(tick, 2 + 2 * copy) - 1.0) * s.jitter_ms
+        if s.reorder and self._u(tick, 3 + 2 * copy) < s.reorder:
             d += s.reorder_ms
         return max(d, 0.0) / 1000.0
 
-    def offer(self) -> tuple[float, ...]:
-        """One message arrives: the delays (s) of the copies to deliver; () when it is lost."""
+    def offer(self, tick: int | None = None) -> tuple[float, ...]:
+        """The message of `tick` arrives: the delays (s) of the copies to deliver; () when it is lost."""
+        if tick is None:
+            tick = self.auto
+        self.auto = tick + 1
         self.offered += 1
         self.expected += self.spec.drop
-        if self._lost():
+        if self._lost(tick):
             self.dropped += 1
             return ()
         s = self.spec
         if not (s.latency_ms or s.jitter_ms or s.reorder or s.duplicate):
             return (0.0,)  # the common case, without extra draws
-        copies = (self._delay(),)
-        if s.duplicate and self.rng.random() < s.duplicate:
+        copies = (self._delay(tick, 0),)
+        if s.duplicate and self._u(tick, 1) < s.duplicate:
             self.duplicated += 1
-            copies += (self._delay(),)
+            copies += (self._delay(tick, 1),)
         return copies
 
 
@@ -162,7 +190,7 @@ class Inbound:
         self.links: dict[int, Link] = {}
 
     def configure(self, base: LinkSpec, rules: list[dict], seed: int | None = None) -> None:
-        """New settings; existing links keep their random stream and counters (a mid-run change)."""
+        """New settings; existing links keep their chain state and counters (a mid-run change)."""
         self.base, self.rules = base, rules
         if seed is not None and seed != self.seed:
             self.seed, self.links = seed, {}

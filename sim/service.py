@@ -377,11 +377,13 @@ class SimService:
         return latency
 
     def _collect_reports(self, timeout: float = 2.0) -> None:
-        """Agents answer ctl end with their counters; wait for the live ones' last answers."""
-        end = time.monotonic() + timeout
+        """Agents answer each ctl end with their counters so far; wait for every live agent's answer to the
+        last one (an agent killed earlier keeps its last report)."""
         with self.cv:
-            self.cv.wait_for(lambda: all(self.reports.get(i, {}).get("acted", -1) >= 0 for i in self.alive),
-                             timeout=end - time.monotonic())
+            ok = self.cv.wait_for(lambda: all(self.reports.get(i, {}).get("game") == self.game for i in self.alive
+                                              if self.synced.get(i) == self.run_id), timeout=timeout)
+        if not ok:
+            log.warning("not every agent reported its counters for the last game within %.1f s", timeout)
 
     def _results(self, per_game, lat, steps_total, play_s, startup_s) -> dict:
         c = self.cfg

@@ -61,6 +61,15 @@ def test_seeded_and_independent_per_link():
     assert pattern(7, 0) != pattern(8, 0)
 
 
+@pytest.mark.parametrize("spec", [LinkSpec(drop=0.4), LinkSpec(drop=0.4, loss="gilbert", burst=4.0),
+                                  LinkSpec(drop=0.2, jitter_ms=5, duplicate=0.3)])
+def test_a_ticks_fate_does_not_depend_on_other_messages(spec):
+    """A receiver that misses some ticks (consumed, restarted, joined late) sees the same fate for the rest."""
+    every, some = Link(spec, 3, 1, 2), Link(spec, 3, 1, 2)
+    all_ticks = {t: every.offer(t) for t in range(300)}
+    assert all(some.offer(t) == all_ticks[t] for t in range(0, 300, 7))
+
+
 def test_rules_partitions_and_mid_run_change():
     rules = partition_rules([[0, 1], [2, 3]])
     assert resolve(LinkSpec(drop=0.1), rules, 0, 1).drop == 0.1
