@@ -123,7 +123,10 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
         for k, v in data.items():
             if k not in TOP:
                 err(f"unknown field {k!r} (known: {', '.join(TOP)})")
-            _type(k, v, TOP[k])
+            try:
+                _type(k, v, TOP[k])
+            except ScenarioError as e:
+                err(str(e))
         if model is not None:
             data = {**data, "model": model}
         for k in ("model", "n"):

@@ -48,8 +48,9 @@ def test_shipped_scenarios_parse(path, tiny_model):
     ({"model": "m", "n": 3, "sweep": {"drop": [0.1], "burst": [2]}}, "exactly one"),
 ])
 def test_bad_values_name_the_field(data, field):
-    with pytest.raises(ScenarioError, match=field):
+    with pytest.raises(ScenarioError, match=field) as e:
         parse(data, "bad.toml")
+    assert str(e.value).startswith("bad.toml: ")
 
 
 def test_cli_rejects_a_bad_file_before_starting(tmp_path, tiny_model, no_leaks):
