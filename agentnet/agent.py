@@ -152,8 +152,9 @@ class Agent:
         self._event(self._alive, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
 
     def _signal(self, signum, frame) -> None:
+        # Only a flag: the handler runs on the main thread, which may be inside wake.wait() holding the event's
+        # lock, so wake.set() here can deadlock. The loop wakes at least every POLL_S and sees it.
         self.stop = True
-        self.wake.set()
 
     # The daemon ------------------------------------------------------------------------------------------
 

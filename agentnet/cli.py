@@ -358,18 +358,19 @@ def router(
     between them. Use one per site when the team spans machines; `agentnet launch` starts its own.
     Runs until SIGINT/SIGTERM."""
     import signal
-    import threading
+    import time
 
     _logging(log_level)
     from agentnet.zconf import open_session
 
     zopts = _zopts(connect, list(listen or ["tcp/0.0.0.0:7447"]), zenoh_config, "router", multicast)
-    done = threading.Event()
+    done = []  # a flag, not an Event: Event.set() in a handler can deadlock with the main thread's wait()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+        signal.signal(sig, lambda *_: done.append(True))
     with open_session(zopts) as z:
         typer.echo(f"router {z.zid()} listening on {', '.join(zopts.listen)}", err=True)
-        while not done.wait(0.5):
+        while not done:
+            time.sleep(0.2)
             if parent_pid is not None and os.getppid() != parent_pid:  # its launcher is gone
                 break
     logging.shutdown()
