@@ -18,11 +18,7 @@ wait
 ev sizes_greedy180 --model greedy --fov 180 --sizes 1-15 --games 200 &
 ev sizes_engineered --model engineered --fov 360 --sizes 1-15 --games 200 &
 wait
-for p in 0 0.3 0.6 0.9; do
-  ev drop_fov360-w1_$p --model models/fov360-w1 --sizes 3,6,9 --games 50 --drop $p
-  ev drop_fov360-w1-drop30_$p --model models/fov360-w1-drop30 --sizes 3,6,9 --games 50 --drop $p
-  wait
-done
+scripts/drop_sweep.sh  # the drop-rate figure
 ev dropcheck_fov360-w1-drop30_0.3 --model models/fov360-w1-drop30 --sizes 1-9 --games 200 --drop 0.3 &
 ev dropcheck_fov360-w1_0.3 --model models/fov360-w1 --sizes 1-9 --games 200 --drop 0.3 &
 wait
