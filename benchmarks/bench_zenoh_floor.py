@@ -1,0 +1,161 @@
+"""The issue's plain prototype, rebuilt as a same-run baseline for bench_runtime. Prints JSON.
+
+    python benchmarks/bench_zenoh_floor.py             # 15 agents, 2000 steps
+
+15 agent processes and a simulator, default discovery (peer mode, multicast scouting), one callback
+subscriber per key, and 0.2 ms of emulated compute per agent per step (0.1 ms busy-wait for psi,
+0.1 ms for mu). Lockstep: the simulator puts obs/<i> to every agent; each agent computes, puts its
+message on msg/<i>, waits for its 14 teammates' messages, computes, puts act/<i>; the step ends when
+the simulator has every action. No game, no model, no link emulation: it is the floor of the design,
+so the ratio bench_runtime / this, measured back to back, says what agentnet adds on today's machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+PREFIX = "floor"
+
+
+def busy(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+def agent(i: int, n: int, prefix: str) -> None:
+    """One agent: obs -> 0.1 ms -> msg; all n-1 msgs -> 0.1 ms -> act."""
+    lock = threading.Lock()
+    heard: dict[int, int] = {}  # tick -> teammates' messages so far (they may beat our own obs)
+    seen: set[int] = set()  # ticks whose obs we have had
+    done = threading.Event()
+    with zenoh.open(zenoh.Config()) as z:
+        msg_pub = z.declare_publisher(f"{prefix}/msg/{i}")
+        act_pub = z.declare_publisher(f"{prefix}/act/{i}")
+
+        def act(tick: int) -> None:
+            busy(1e-4)  # mu
+            act_pub.put(tick.to_bytes(4, "little"))
+            with lock:
+                seen.discard(tick)
+                heard.pop(tick, None)
+
+        def on_obs(s: zenoh.Sample) -> None:
+            tick = int.from_bytes(s.payload.to_bytes(), "little", signed=True)
+            if tick < 0:
+                done.set()
+                return
+            busy(1e-4)  # psi
+            msg_pub.put(tick.to_bytes(4, "little"))
+            with lock:
+                seen.add(tick)
+                ready = heard.get(tick, 0) == n - 1
+            if ready:
+                act(tick)
+
+        def on_msg(s: zenoh.Sample) -> None:
+            if str(s.key_expr).endswith(f"/{i}"):
+                return
+            tick = int.from_bytes(s.payload.to_bytes(), "little")
+            with lock:
+                heard[tick] = heard.get(tick, 0) + 1
+                ready = heard[tick] == n - 1 and tick in seen
+            if ready:
+                act(tick)
+
+        subs = [z.declare_subscriber(f"{prefix}/obs/{i}", on_obs), z.declare_subscriber(f"{prefix}/msg/*", on_msg)]
+        token = z.liveliness().declare_token(f"{prefix}/alive/{i}")  # kept: dropping it undeclares it
+        done.wait()
+        token.undeclare()
+        for s in subs:
+            s.undeclare()
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def simulator(n: int, steps: int, prefix: str) -> dict:
+    procs = [subprocess.Popen([sys.executable, __file__, "--agent", str(i), "--n", str(n), "--prefix", prefix])
+             for i in range(n)]
+    got = threading.Semaphore(0)
+    tick_now = [0]
+
+    def on_act(s: zenoh.Sample) -> None:
+        if int.from_bytes(s.payload.to_bytes(), "little") == tick_now[0]:
+            got.release()
+
+    try:
+        with zenoh.open(zenoh.Config()) as z:
+            acts = z.declare_subscriber(f"{prefix}/act/*", on_act)  # noqa: F841 (kept alive)
+            pubs = [z.declare_publisher(f"{prefix}/obs/{i}") for i in range(n)]
+            alive = set()
+            end = time.monotonic() + 60
+            while len(alive) < n and time.monotonic() < end:
+                alive = {str(r.ok.key_expr) for r in z.liveliness().get(f"{prefix}/alive/*", timeout=1.0)
+                         if r.ok is not None}
+                time.sleep(0.2)
+            if len(alive) < n:
+                raise SystemExit(f"only {len(alive)} of {n} agents came up")
+            time.sleep(1.0)  # let the mesh settle: every msg/* subscription known to every publisher
+            lat = []
+            agents0 = sum(cpu_s(p.pid) for p in procs)
+            cpu0 = time.process_time()
+            t0 = time.monotonic()
+            for tick in range(steps):
+                tick_now[0] = tick
+                s0 = time.perf_counter()
+                for p in pubs:
+                    p.put(tick.to_bytes(4, "little"))
+                for _ in range(n):
+                    if not got.acquire(timeout=5.0):
+                        raise SystemExit(f"step {tick}: an action did not come within 5 s")
+                lat.append(time.perf_counter() - s0)
+            wall = time.monotonic() - t0
+            sim_cpu = time.process_time() - cpu0
+            agents_cpu = sum(cpu_s(p.pid) for p in procs) - agents0
+            for p in pubs:
+                p.put((-1).to_bytes(4, "little", signed=True))
+    finally:
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    lat_ms = np.array(lat) * 1e3
+    return {"bench": "zenoh_floor", "n": n, "steps": steps, "steps_per_s": round(steps / wall, 1),
+            "p50_ms": round(float(np.percentile(lat_ms, 50)), 2), "p99_ms": round(float(np.percentile(lat_ms, 99)), 2),
+            "cpu_ms_per_step": {"simulator": round(sim_cpu / steps * 1e3, 2),
+                                "agents": round(agents_cpu / steps * 1e3, 2)}, "cpus": os.cpu_count(),
+            "loadavg": os.getloadavg()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=15, help="agents")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--agent", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--prefix", default=f"{PREFIX}-{os.getpid()}", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.n < 1 or args.steps < 1:
+        ap.error("--n and --steps must be >= 1")
+    zenoh.init_log_from_env_or("error")
+    if args.agent is not None:
+        agent(args.agent, args.n, args.prefix)
+        return
+    print(json.dumps(simulator(args.n, args.steps, args.prefix), indent=1))
+
+
+if __name__ == "__main__":
+    main()
