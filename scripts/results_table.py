@@ -69,3 +69,46 @@ if d30 and d0:
     print(f"\nAt drop 0.3 (n <= 9), comm-dropout model vs plain fov360-w1: mean ratio "
           f"{sum(d30.values()) / len(d30):.3f} vs {sum(d0.values()) / len(d0):.3f}; "
           f"not above it at n = {worse or 'none'}")
+
+
+def by_n(d: dict) -> dict[int, float]:
+    return {r["n"]: r["ratio"] for r in d["results"]}
+
+
+abl = [("a-paper", "paper perception (absolute x, y), random states, one size per step"),
+       ("b-body", "body-frame perception"),
+       ("c-dagger", "+ 3 DAgger rounds on the policy's own games"),
+       ("d-sizebias", "+ sizes biased to large teams"),
+       ("e-mixed", "+ 4 team sizes mixed in every step (the shipped recipe)")]
+rows = [(name, what, load(f"ablation_{name}")) for name, what in abl]
+if any(d for _, _, d in rows):
+    print("\n| variant (360 deg, w = 1, 3,000 steps, cumulative) | n = 3 | n = 6 | n = 9 | n = 15 |")
+    print("|---|---:|---:|---:|---:|")
+    for name, what, d in rows:
+        r = by_n(d) if d else {}
+        print(f"| {name}: {what} | " + " | ".join(f"{r[n]:.3f}" if n in r else "" for n in (3, 6, 9, 15)) + " |")
+
+widths = {(fov, w): load(f"width_fov{fov}_w{w}") for fov in (360, 180) for w in range(8)}
+if any(widths.values()):
+    ws = sorted({w for (_, w), d in widths.items() if d})
+    print("\n| fov | " + " | ".join(f"w = {w}" for w in ws) + " |")
+    print("|---|" + "---:|" * len(ws))
+    for fov in (360, 180):
+        cells = []
+        for w in ws:
+            d = widths[(fov, w)]
+            cells.append(" / ".join(f"{by_n(d)[n]:.2f}" for n in (3, 6, 9)) if d else "")
+        print(f"| {fov} | " + " | ".join(cells) + " |")
+    print("(ratio to the expert at n = 3 / 6 / 9)")
+
+drops = sorted({float(f.stem.rsplit("_", 1)[1]) for f in folder.glob("drop_*.json")})
+if drops:
+    print("\n| drop | " + " | ".join(f"{p:g}" for p in drops) + " |")
+    print("|---|" + "---:|" * len(drops))
+    for m in ("fov360-w1", "fov360-w1-drop30"):
+        cells = []
+        for p in drops:
+            d = load(f"drop_{m}_{p:g}")
+            cells.append(" / ".join(f"{by_n(d)[n]:.2f}" for n in (3, 6, 9)) if d else "")
+        print(f"| {m} | " + " | ".join(cells) + " |")
+    print("(ratio to the expert at n = 3 / 6 / 9, 100 paired games per size)")
