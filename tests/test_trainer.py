@@ -142,6 +142,16 @@ def test_tiny_training_resumes_reproducibly(tmp_path):
     assert m.manifest["training"]["iters"] == 40 and m.manifest["training"]["seed"] == 0
 
 
+def test_manifest_records_the_probes(tmp_path):
+    cfg = TrainConfig(iters=20, batch=16, dagger=0, n_max=3, probe_every=10, probe_games=2, **TINY)
+    train(cfg, tmp_path, show_progress=False)
+    ev = load_model(tmp_path).manifest["evaluation"]
+    assert ev["seed"] == 777 and ev["games"] == 2
+    assert [p["it"] for p in ev["probes"]] == [10, 20]
+    assert set(ev["probes"][0]["ratio"]) == {"3", "6", "9", "15"}
+    assert all(0.0 <= r <= 2.0 for p in ev["probes"] for r in p["ratio"].values())
+
+
 def test_bad_train_config(tmp_path):
     with pytest.raises(ValueError, match="--width"):
         train(TrainConfig(width=9), tmp_path, show_progress=False)

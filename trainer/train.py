@@ -223,5 +223,18 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                      "wall_s": round(time.perf_counter() - t0, 1), "params": param_count(net),
                      "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
     }
+    extra["evaluation"] = probe_history(out / "log.jsonl", cfg)
     export_model(net, out, extra)
     return net
+
+
+def probe_history(log_path: Path, cfg: TrainConfig) -> dict:
+    """The closed-loop probes the run logged (paired with the expert, seed PROBE_SEED): the manifest's
+    "evaluation figures measured at export". Held-out figures come from `trainer eval` on another seed."""
+    probes = []
+    for line in Path(log_path).read_text().splitlines():
+        rec = json.loads(line)
+        if "probe" in rec:
+            probes.append({"it": rec["it"], "wall_s": round(rec["wall_s"], 1), "ratio": rec["probe"]})
+    return {"kind": "probe: policy/expert captures, paired games", "seed": PROBE_SEED, "games": cfg.probe_games,
+            "sizes": list(PROBE_SIZES), "probes": probes}
