@@ -69,9 +69,10 @@ def test_messages_are_exactly_w_bytes(w, tmp_path):
     assert m.manifest["width"] == w and m.manifest["bits"] == 8
 
 
-def test_export_round_trip_matches_team_network(tmp_path):
+@pytest.mark.parametrize("body_frame", [True, False])  # False: the paper's perception
+def test_export_round_trip_matches_team_network(tmp_path, body_frame):
     torch.manual_seed(1)
-    tn = TeamNet(Config(width=2, fov=180, **TINY)).eval()
+    tn = TeamNet(Config(width=2, fov=180, body_frame=body_frame, **TINY)).eval()
     m = load_model(export_model(tn, tmp_path))
     s = initial_states(7, 3, np.arange(8))
     s.d_alive[:, 2] = False  # an absent agent
