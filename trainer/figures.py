@@ -106,6 +106,26 @@ def plot_drop(results: list[dict], path: Path) -> Path:
     return path
 
 
+def plot_training(models: dict[str, dict], path: Path) -> Path:
+    """Closed-loop probe ratio (paired with the expert) against training wall time, from the manifests."""
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for (name, man), color in zip(sorted(models.items()), plt.rcParams["axes.prop_cycle"].by_key()["color"],
+                                  strict=False):
+        probes = man["evaluation"]["probes"]
+        t = [p["wall_s"] / 60 for p in probes]
+        for n, style in (("9", "o-"), ("15", "s:")):
+            ax.plot(t, [p["ratio"][n] for p in probes], style, color=color, ms=4, label=f"{name}, n = {n}")
+    ax.set_xlabel("training wall time (min, 2 shared CPU cores)")
+    ax.set_ylabel("captures / expert (probe games)")
+    ax.axhline(0.9, color="grey", ls="--", lw=1)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
 def _grid(res: int = 121, extent: float = 3.0):
     xs = np.linspace(-extent, extent, res)
     X, Y = np.meshgrid(xs, xs)
@@ -217,6 +237,11 @@ def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
     drops = [r for r in res if r["_file"].startswith("drop_")]
     if drops:
         made.append(plot_drop(drops, out / "captures_vs_drop.png"))
+    trained = {d.name: json.loads((d / "manifest.json").read_text()) for d in sorted(Path(models_dir).iterdir())
+               if (d / "manifest.json").is_file()}
+    trained = {k: m for k, m in trained.items() if m.get("evaluation", {}).get("probes")}
+    if trained:
+        made.append(plot_training(trained, out / "training_progress.png"))
     for name in ("fov360-w1", "fov180-w2"):
         if (models_dir / name).is_dir():
             m = load_model(models_dir / name)
