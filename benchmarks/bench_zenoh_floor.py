@@ -1,6 +1,7 @@
 """The issue's plain prototype, rebuilt as a same-run baseline for bench_runtime. Prints JSON.
 
-    python benchmarks/bench_zenoh_floor.py             # 15 agents, 2000 steps
+    python benchmarks/bench_zenoh_floor.py             # 15 agents, 2000 steps, peer mesh
+    python benchmarks/bench_zenoh_floor.py --router    # the same through one zenoh router, as agentnet runs
 
 15 agent processes and a simulator, default discovery (peer mode, multicast scouting), one callback
 subscriber per key, and 0.2 ms of emulated compute per agent per step (0.1 ms busy-wait for psi,
@@ -32,13 +33,23 @@ def busy(seconds: float) -> None:
         pass
 
 
-def agent(i: int, n: int, prefix: str) -> None:
+def config(router: str | None) -> zenoh.Config:
+    """Default discovery (peer, multicast scouting), or a client of the router at `router`."""
+    c = zenoh.Config()
+    if router:
+        c.insert_json5("mode", '"client"')
+        c.insert_json5("connect/endpoints", json.dumps([router]))
+        c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+def agent(i: int, n: int, prefix: str, router: str | None = None) -> None:
     """One agent: obs -> 0.1 ms -> msg; all n-1 msgs -> 0.1 ms -> act."""
     lock = threading.Lock()
     heard: dict[int, int] = {}  # tick -> teammates' messages so far (they may beat our own obs)
     seen: set[int] = set()  # ticks whose obs we have had
     done = threading.Event()
-    with zenoh.open(zenoh.Config()) as z:
+    with zenoh.open(config(router)) as z:
         msg_pub = z.declare_publisher(f"{prefix}/msg/{i}")
         act_pub = z.declare_publisher(f"{prefix}/act/{i}")
 
@@ -86,9 +97,17 @@ def cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def simulator(n: int, steps: int, prefix: str) -> dict:
-    procs = [subprocess.Popen([sys.executable, __file__, "--agent", str(i), "--n", str(n), "--prefix", prefix])
-             for i in range(n)]
+def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
+    procs, ep, rproc = [], None, None
+    if router:
+        from agentnet.zconf import free_tcp_endpoint, wait_listening
+
+        ep = free_tcp_endpoint()
+        rproc = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "router", "--listen", ep, "--no-multicast"])
+        if not wait_listening(ep):
+            raise SystemExit(f"router did not listen on {ep}")
+    procs = [subprocess.Popen([sys.executable, __file__, "--agent", str(i), "--n", str(n), "--prefix", prefix,
+                               *(["--endpoint", ep] if ep else [])]) for i in range(n)]
     got = threading.Semaphore(0)
     tick_now = [0]
 
@@ -97,7 +116,7 @@ def simulator(n: int, steps: int, prefix: str) -> dict:
             got.release()
 
     try:
-        with zenoh.open(zenoh.Config()) as z:
+        with zenoh.open(config(ep)) as z:
             acts = z.declare_subscriber(f"{prefix}/act/*", on_act)  # noqa: F841 (kept alive)
             pubs = [z.declare_publisher(f"{prefix}/obs/{i}") for i in range(n)]
             alive = set()
@@ -133,8 +152,12 @@ def simulator(n: int, steps: int, prefix: str) -> dict:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
+        if rproc is not None:
+            rproc.terminate()
+            rproc.wait(10)
     lat_ms = np.array(lat) * 1e3
-    return {"bench": "zenoh_floor", "n": n, "steps": steps, "steps_per_s": round(steps / wall, 1),
+    return {"bench": "zenoh_floor", "topology": "router" if router else "peer mesh", "n": n, "steps": steps,
+            "steps_per_s": round(steps / wall, 1),
             "p50_ms": round(float(np.percentile(lat_ms, 50)), 2), "p99_ms": round(float(np.percentile(lat_ms, 99)), 2),
             "cpu_ms_per_step": {"simulator": round(sim_cpu / steps * 1e3, 2),
                                 "agents": round(agents_cpu / steps * 1e3, 2)}, "cpus": os.cpu_count(),
@@ -145,16 +168,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=15, help="agents")
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--router", action="store_true", help="every session a client of one zenoh router")
     ap.add_argument("--agent", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--prefix", default=f"{PREFIX}-{os.getpid()}", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.n < 1 or args.steps < 1:
         ap.error("--n and --steps must be >= 1")
     zenoh.init_log_from_env_or("error")
     if args.agent is not None:
-        agent(args.agent, args.n, args.prefix)
+        agent(args.agent, args.n, args.prefix, args.endpoint)
         return
-    print(json.dumps(simulator(args.n, args.steps, args.prefix), indent=1))
+    print(json.dumps(simulator(args.n, args.steps, args.prefix, args.router), indent=1))
 
 
 if __name__ == "__main__":
