@@ -100,7 +100,7 @@ class AgentProcs:
         codes = {i: p.returncode for i, p in self.procs.items()}
         self.procs.clear()
         if self.router is not None:  # last: the agents and the simulator talk through it
-            self.router_cpu_s = _cpu_seconds(self.router.pid)
+            self.router_cpu_s = cpu_seconds(self.router.pid)
             _signal_group(self.router, signal.SIGTERM)
             try:
                 self.router.wait(grace)
@@ -112,7 +112,7 @@ class AgentProcs:
         return codes
 
 
-def _cpu_seconds(pid: int) -> float | None:
+def cpu_seconds(pid: int) -> float | None:
     """User + system CPU time of a live process (Linux /proc), or None."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()

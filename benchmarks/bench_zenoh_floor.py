@@ -24,6 +24,8 @@ import time
 import numpy as np
 import zenoh
 
+from agentnet.launcher import cpu_seconds
+
 PREFIX = "floor"
 
 
@@ -91,12 +93,6 @@ def agent(i: int, n: int, prefix: str, router: str | None = None) -> None:
             s.undeclare()
 
 
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process so far (Linux /proc)."""
-    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
     procs, ep, rproc = [], None, None
     if router:
@@ -129,7 +125,7 @@ def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
                 raise SystemExit(f"only {len(alive)} of {n} agents came up")
             time.sleep(1.0)  # let the mesh settle: every msg/* subscription known to every publisher
             lat = []
-            agents0 = sum(cpu_s(p.pid) for p in procs)
+            agents0 = sum(cpu_seconds(p.pid) or 0.0 for p in procs)
             cpu0 = time.process_time()
             t0 = time.monotonic()
             for tick in range(steps):
@@ -143,7 +139,7 @@ def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
                 lat.append(time.perf_counter() - s0)
             wall = time.monotonic() - t0
             sim_cpu = time.process_time() - cpu0
-            agents_cpu = sum(cpu_s(p.pid) for p in procs) - agents0
+            agents_cpu = sum(cpu_seconds(p.pid) or 0.0 for p in procs) - agents0
             for p in pubs:
                 p.put((-1).to_bytes(4, "little", signed=True))
     finally:

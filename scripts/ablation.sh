@@ -3,16 +3,14 @@
 # paired with the expert on held-out seed 2026 (n = 3, 6, 9, 15; 100 games). Resumable. Two jobs at a time.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-T=.venv/bin/trainer
+source scripts/eval_lib.sh
 common="--fov 360 --width 1 --iters 3000 --seed 5 --no-progress"
 run() {  # name, extra training flags
   out=runs/ablation/$1
   [ -f "$out/manifest.json" ] || $T train $common $2 --out "$out" > "runs/ablation-$1.out" 2>&1
-  [ -f results/ablation_$1.json ] || $T eval --model "$out" --sizes 3,6,9,15 --games 100 --seed 2026 \
-    --json results/ablation_$1.json > results/ablation_$1.txt
+  ev ablation_$1 --model "$out" --sizes 3,6,9,15 --games 100
 }
 mkdir -p runs/ablation
-slot() { while [ "$(jobs -rp | wc -l)" -ge 2 ]; do wait -n; done; }
 slot; run a-paper    "--paper-perception --dagger 0 --groups 1 --size-bias 0" &
 slot; run b-body     "--dagger 0 --groups 1 --size-bias 0" &
 slot; run c-dagger   "--dagger 3 --groups 1 --size-bias 0" &

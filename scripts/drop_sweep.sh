@@ -3,11 +3,7 @@
 # held-out seed 2026 (n = 3, 6, 9; 100 paired games per size). Resumable: results already written are skipped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-T=.venv/bin/trainer
-ev() {  # json name, then trainer eval arguments
-  local out=results/$1.json; shift
-  [ -f "$out" ] || $T eval "$@" --seed 2026 --json "$out" > "${out%.json}.txt"
-}
+source scripts/eval_lib.sh
 for p in 0 0.1 0.3 0.5 0.7 0.9; do
   ev drop_fov360-w1_$p --model models/fov360-w1 --sizes 3,6,9 --games 100 --drop $p &
   ev drop_fov360-w1-drop30_$p --model models/fov360-w1-drop30 --sizes 3,6,9 --games 100 --drop $p &

@@ -4,11 +4,7 @@
 # Resumable: results already written are skipped. Two jobs at a time (the machine has 2 cores).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-T=.venv/bin/trainer
-ev() {  # json name, then trainer eval arguments
-  local out=results/$1.json; shift
-  [ -f "$out" ] || $T eval "$@" --seed 2026 --json "$out" > "${out%.json}.txt"
-}
+source scripts/eval_lib.sh
 ev sizes_fov360-w1 --model models/fov360-w1 --sizes 1-15 --games 200 &
 ev sizes_fov180-w2 --model models/fov180-w2 --sizes 1-15 --games 200 &
 wait

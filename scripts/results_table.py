@@ -40,9 +40,13 @@ for i in range(15):
         print(f"| {n} | " + " | ".join(row) + " | " + " | ".join(ratios) + " |")
 
 
+def by_n(d: dict) -> dict[int, float]:
+    return {r["n"]: r["ratio"] for r in d["results"]}
+
+
 def ratios(name: str) -> dict[int, float]:
     d = load(name)
-    return {r["n"]: r["ratio"] for r in d["results"]} if d else {}
+    return by_n(d) if d else {}
 
 
 print()
@@ -69,10 +73,6 @@ if d30 and d0:
     print(f"\nAt drop 0.3 (n <= 9), comm-dropout model vs plain fov360-w1: mean ratio "
           f"{sum(d30.values()) / len(d30):.3f} vs {sum(d0.values()) / len(d0):.3f}; "
           f"not above it at n = {worse or 'none'}")
-
-
-def by_n(d: dict) -> dict[int, float]:
-    return {r["n"]: r["ratio"] for r in d["results"]}
 
 
 abl = [("a-paper", "paper perception (absolute x, y), random states, one size per step"),

@@ -1,0 +1,10 @@
+# Sourced by the evaluation scripts: `ev NAME ARGS...` runs `trainer eval ARGS` on held-out seed 2026
+# into results/NAME.json (console table in results/NAME.txt), skipping results already written.
+T=.venv/bin/trainer
+ev() {  # json name, then trainer eval arguments
+  local out=results/$1.json; shift
+  [ -f "$out" ] || $T eval "$@" --seed 2026 --json "$out" > "${out%.json}.txt"
+}
+slot() {  # wait until fewer than 2 background jobs run (the machine has 2 cores)
+  while [ "$(jobs -rp | wc -l)" -ge 2 ]; do wait -n; done
+}
