@@ -113,6 +113,10 @@ def run(
         check_team(team)
     except ValueError as e:
         _fail(str(e))
+    # torch.set_num_threads(1) covers only the thread that calls it: any other thread that ran torch would get
+    # OpenMP's default team (all cores), spinning between ops. Measured: +60% CPU per psi/mu call off the main
+    # thread without this. Set before torch loads.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     from agentnet.agent import Agent
     from agentnet.model import ModelError, load_model
 

@@ -2,6 +2,7 @@
 
     python benchmarks/bench_zenoh_floor.py             # 15 agents, 2000 steps, peer mesh
     python benchmarks/bench_zenoh_floor.py --router    # the same through one zenoh router, as agentnet runs
+    python benchmarks/bench_zenoh_floor.py --router --model models/fov180-w2   # real psi/mu, not busy-waits
 
 15 agent processes and a simulator, default discovery (peer mode, multicast scouting), one callback
 subscriber per key, and 0.2 ms of emulated compute per agent per step (0.1 ms busy-wait for psi,
@@ -45,8 +46,31 @@ def config(router: str | None) -> zenoh.Config:
     return c
 
 
-def agent(i: int, n: int, prefix: str, router: str | None = None) -> None:
-    """One agent: obs -> 0.1 ms -> msg; all n-1 msgs -> 0.1 ms -> act."""
+def model_compute(model: str, n: int):
+    """psi and mu of a real model on a fixed 8-intruder observation with n messages, in place of the busy-waits."""
+    import torch
+
+    from agentnet.model import load_model
+
+    torch.set_num_threads(1)
+    m = load_model(model)
+    own, intr, seen = torch.tensor([[1.0, 0.0]]), torch.randn(1, 8, 2) * 2, torch.ones(1, 8, dtype=torch.bool)
+    msgs, mm = torch.zeros(1, n, m.width, dtype=torch.uint8), torch.ones(1, n, dtype=torch.bool)
+
+    def psi() -> None:
+        with torch.inference_mode():
+            m.psi(own, intr, seen)
+
+    def mu() -> None:
+        with torch.inference_mode():
+            m.mu(own, intr, seen, msgs, mm)
+
+    return psi, mu
+
+
+def agent(i: int, n: int, prefix: str, router: str | None = None, model: str | None = None) -> None:
+    """One agent: obs -> 0.1 ms (or psi) -> msg; all n-1 msgs -> 0.1 ms (or mu) -> act."""
+    psi, mu = model_compute(model, n) if model else (lambda: busy(1e-4), lambda: busy(1e-4))
     lock = threading.Lock()
     heard: dict[int, int] = {}  # tick -> teammates' messages so far (they may beat our own obs)
     seen: set[int] = set()  # ticks whose obs we have had
@@ -56,7 +80,7 @@ def agent(i: int, n: int, prefix: str, router: str | None = None) -> None:
         act_pub = z.declare_publisher(f"{prefix}/act/{i}")
 
         def act(tick: int) -> None:
-            busy(1e-4)  # mu
+            mu()
             act_pub.put(tick.to_bytes(4, "little"))
             with lock:
                 seen.discard(tick)
@@ -67,7 +91,7 @@ def agent(i: int, n: int, prefix: str, router: str | None = None) -> None:
             if tick < 0:
                 done.set()
                 return
-            busy(1e-4)  # psi
+            psi()
             msg_pub.put(tick.to_bytes(4, "little"))
             with lock:
                 seen.add(tick)
@@ -93,7 +117,7 @@ def agent(i: int, n: int, prefix: str, router: str | None = None) -> None:
             s.undeclare()
 
 
-def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
+def simulator(n: int, steps: int, prefix: str, router: bool = False, model: str | None = None) -> dict:
     procs, ep, rproc = [], None, None
     if router:
         from agentnet.zconf import free_tcp_endpoint, wait_listening
@@ -103,7 +127,9 @@ def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
         if not wait_listening(ep):
             raise SystemExit(f"router did not listen on {ep}")
     procs = [subprocess.Popen([sys.executable, __file__, "--agent", str(i), "--n", str(n), "--prefix", prefix,
-                               *(["--endpoint", ep] if ep else [])]) for i in range(n)]
+                               *(["--endpoint", ep] if ep else []), *(["--model", model] if model else [])],
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})  # psi/mu run on callback threads
+             for i in range(n)]
     got = threading.Semaphore(0)
     tick_now = [0]
 
@@ -153,6 +179,7 @@ def simulator(n: int, steps: int, prefix: str, router: bool = False) -> dict:
             rproc.wait(10)
     lat_ms = np.array(lat) * 1e3
     return {"bench": "zenoh_floor", "topology": "router" if router else "peer mesh", "n": n, "steps": steps,
+            "compute": f"psi/mu of {model}" if model else "0.2 ms busy-wait",
             "steps_per_s": round(steps / wall, 1),
             "p50_ms": round(float(np.percentile(lat_ms, 50)), 2), "p99_ms": round(float(np.percentile(lat_ms, 99)), 2),
             "cpu_ms_per_step": {"simulator": round(sim_cpu / steps * 1e3, 2),
@@ -165,6 +192,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=15, help="agents")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--router", action="store_true", help="every session a client of one zenoh router")
+    ap.add_argument("--model", default=None,
+                    help="run this model's real psi/mu (fixed 8-intruder input) instead of the 0.2 ms busy-wait")
     ap.add_argument("--agent", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--prefix", default=f"{PREFIX}-{os.getpid()}", help=argparse.SUPPRESS)
@@ -173,9 +202,9 @@ def main() -> None:
         ap.error("--n and --steps must be >= 1")
     zenoh.init_log_from_env_or("error")
     if args.agent is not None:
-        agent(args.agent, args.n, args.prefix, args.endpoint)
+        agent(args.agent, args.n, args.prefix, args.endpoint, args.model)
         return
-    print(json.dumps(simulator(args.n, args.steps, args.prefix, args.router), indent=1))
+    print(json.dumps(simulator(args.n, args.steps, args.prefix, args.router, args.model), indent=1))
 
 
 if __name__ == "__main__":
