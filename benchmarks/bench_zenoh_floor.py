@@ -26,6 +26,7 @@ import numpy as np
 import zenoh
 
 from agentnet.launcher import cpu_seconds
+from agentnet.zconf import ZenohOptions, make_config
 
 PREFIX = "floor"
 
@@ -37,13 +38,11 @@ def busy(seconds: float) -> None:
 
 
 def config(router: str | None) -> zenoh.Config:
-    """Default discovery (peer, multicast scouting), or a client of the router at `router`."""
-    c = zenoh.Config()
-    if router:
-        c.insert_json5("mode", '"client"')
-        c.insert_json5("connect/endpoints", json.dumps([router]))
-        c.insert_json5("scouting/multicast/enabled", "false")
-    return c
+    """zenoh's untouched defaults (peer, multicast scouting) as in the prototype, or a client of `router`
+    configured as agentnet configures its own."""
+    if router is None:
+        return zenoh.Config()
+    return make_config(ZenohOptions(connect=[router], mode="client", multicast=False))
 
 
 def model_compute(model: str, n: int):

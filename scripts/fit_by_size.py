@@ -20,7 +20,7 @@ from sim.expert import expert_actions
 from sim.game import initial_states
 from sim.observe import observe
 from sim.rollout import play
-from trainer.data import HOLD_TOL, random_states
+from trainer.data import HOLD_TOL, random_states, visited
 from trainer.evaluate import parse_sizes, team_policy
 
 
@@ -30,15 +30,6 @@ def agreement(policy, fov: int, phi, d_alive, p, i_alive) -> tuple[float, float]
     employed &= d_alive
     ours = policy(observe(phi, d_alive, p, i_alive, fov))
     return float((ours == act)[employed].mean()), float((ours * act == -1)[employed].mean())
-
-
-def visited(n: int, seed: int, games: int, policy, fov: int, every: int = 5):
-    """Every `every`-th state of `games` closed-loop games of size n that still has agents on both sides."""
-    tr = play(initial_states(n, seed, np.arange(games)), policy, fov=fov, record=True).traj
-    live = tr["i_alive"].any(-1) & tr["d_alive"].any(-1)
-    t, g = np.nonzero(live[::every])
-    t *= every
-    return tr["phi"][t, g], tr["d_alive"][t, g], tr["p"][t, g], tr["i_alive"][t, g]
 
 
 def main() -> None:
@@ -59,7 +50,8 @@ def main() -> None:
     for n in parse_sizes(args.sizes):
         cells = [agreement(pol, m.fov, *random_states(rng, args.states, n, n))]
         for who in ("expert", pol):
-            cells.append(agreement(pol, m.fov, *visited(n, args.seed, args.games, who, m.fov)))
+            games = play(initial_states(n, args.seed, np.arange(args.games)), who, fov=m.fov, record=True)
+            cells.append(agreement(pol, m.fov, *visited(games.traj, every=5)))
         print(f"| {n} | " + " | ".join(f"{a:.3f} / {w:.3f}" for a, w in cells) + " |", flush=True)
 
 

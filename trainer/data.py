@@ -56,6 +56,15 @@ def label(phi, d_alive, p, i_alive, fov: int) -> Batch:
     )
 
 
+def visited(traj: dict, every: int) -> tuple[np.ndarray, ...]:
+    """Every `every`-th state of recorded games (sim.rollout.play(record=True).traj) that still has agents
+    on both sides: (phi, d_alive, p, i_alive), stacked over (time, game)."""
+    live = traj["i_alive"].any(-1) & traj["d_alive"].any(-1)  # (T+1, G)
+    t, g = np.nonzero(live[::every])
+    t *= every
+    return traj["phi"][t, g], traj["d_alive"][t, g], traj["p"][t, g], traj["i_alive"][t, g]
+
+
 class Pool:
     """On-policy states from closed-loop games, grouped by game size n (DAgger)."""
 

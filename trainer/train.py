@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 from sim.game import initial_states
 from sim.rollout import play
-from trainer.data import Pool, label, random_states, size_weights
+from trainer.data import Pool, label, random_states, size_weights, visited
 from trainer.evaluate import team_policy
 from trainer.export import Mu, Psi, export_model
 from trainer.model import Config, TeamNet, param_count
@@ -87,12 +87,9 @@ def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.nd
     for n in range(1, cfg.n_max + 1):
         games = max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max)))
         s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, np.arange(games))
-        tr = play(s0, policy, fov=cfg.fov, record=True).traj
-        live = tr["i_alive"].any(-1) & tr["d_alive"].any(-1)  # (T+1, G)
-        t, g = np.nonzero(live[::4])
-        t *= 4
-        pool.add(tr["phi"][t, g], tr["d_alive"][t, g], tr["p"][t, g], tr["i_alive"][t, g])
-        added += len(t)
+        states = visited(play(s0, policy, fov=cfg.fov, record=True).traj, every=4)
+        pool.add(*states)
+        added += len(states[0])
     net.train()
     return added
 
