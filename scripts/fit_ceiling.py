@@ -1,0 +1,160 @@
+"""Where does the fit stop? Train one variant of the team network on random expert-labelled states
+(360 deg, teams of 1..9, no DAgger) and print its per-step agreement with the expert on held-out
+random n vs n placements every 500 steps. Variants:
+
+    learned  the shipped recipe's network, w = 1 (the baseline)
+    w0       no communication
+    oracle   the message is fixed to the sender's own angle (8 bits): every defender then knows every
+             teammate's position, so at 360 deg it has full information
+    aux      learned, plus training-only targets on nu's last hidden layer: "am I employed" and the
+             body-frame position of my assigned intruder (dropped at export, so the contract holds)
+    pairs    learned, plus a sum over (teammate message, intruder) pairs inside nu: a fifth module,
+             outside DESIGN.md section 5, to test whether separate pooling is the limit
+
+    python scripts/fit_ceiling.py oracle [--steps 4000] [--seed 5] [--hidden 128] [--feat 128]
+
+One core, about 5 minutes per 4,000 steps for the first three (pairs: about 10).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from sim.expert import assign
+from trainer.data import label, random_states, size_weights
+from trainer.model import Config, TeamNet, intruder_features, mlp, quantize
+
+EVAL_SEED = 999  # the held-out placements (training draws from --seed)
+
+
+class Oracle(TeamNet):
+    """Message = own angle / 2 pi, quantized: a fixed protocol that carries the sender's position."""
+
+    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
+        B, N = agent_mask.shape
+        rho = self.perceive(own, intr, intr_mask)  # (B, N, 2F)
+        msg = quantize(((torch.atan2(own[..., 1], own[..., 0]) / (2 * math.pi)) % 1.0).unsqueeze(-1))  # (B, N, 1)
+        sig = self.sigma(msg)
+        heard = torch.einsum("brs,bsf->brf", agent_mask.unsqueeze(1).expand(B, N, N).to(sig.dtype), sig)
+        return self.nu(torch.cat([rho, heard], -1))
+
+
+class Aux(TeamNet):
+    """Extra head on nu's last hidden layer: (employed logit, assigned intruder's body-frame x, y)."""
+
+    def __init__(self, cfg: Config):
+        super().__init__(cfg)
+        self.aux = nn.Linear(cfg.hidden, 3)
+
+    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
+        B, N = agent_mask.shape
+        rho = self.perceive(own, intr, intr_mask)
+        sig = self.sigma(self.encode(rho))
+        heard = torch.einsum("brs,bsf->brf", agent_mask.unsqueeze(1).expand(B, N, N).to(sig.dtype), sig)
+        h = self.nu[:-1](torch.cat([rho, heard], -1))  # (B, N, H)
+        return self.nu[-1](h), self.aux(h)
+
+
+class Pairs(TeamNet):
+    """nu also sees sum over (teammate k, intruder j) of LeakyReLU(P sigma_k + Q rho_a_j): the pairwise
+    relations that separate sums over teammates and over intruders cannot keep."""
+
+    def __init__(self, cfg: Config):
+        super().__init__(cfg)
+        H, Fd = cfg.hidden, cfg.feat
+        self.pk, self.pj, self.po = nn.Linear(Fd, H), nn.Linear(Fd, H, bias=False), nn.Linear(H, Fd)
+        self.nu = mlp(4 * Fd, H, 3, cfg.layers)
+
+    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
+        B, N = agent_mask.shape
+        a = self.rho_a(intruder_features(own, intr, True))  # (B, N, M, F)
+        m = intr_mask.unsqueeze(-1).to(a.dtype)
+        rho = torch.cat([self.rho_d(own), (a * m).sum(-2)], -1)
+        recv = agent_mask.unsqueeze(1).expand(B, N, N).to(a.dtype)  # (B, receiver, sender)
+        sig = self.sigma(self.encode(rho))  # (B, N, F)
+        heard = torch.einsum("brs,bsf->brf", recv, sig)
+        h = F.leaky_relu(self.pk(sig)[:, None, :, None, :] + self.pj(a)[:, :, None, :, :], 0.01)  # (B, N, N, M, H)
+        h = (h * m[:, :, None] * recv[..., None, None]).sum((2, 3))  # (B, N, H)
+        return self.nu(torch.cat([rho, heard, self.po(h)], -1))
+
+
+def aux_targets(phi, d_alive, p, i_alive) -> torch.Tensor:
+    """Body-frame (x, y) of each defender's assigned intruder (garbage where not employed): (B, N, 2)."""
+    j = assign(phi, p, d_alive, i_alive)
+    pj = np.take_along_axis(p, np.maximum(j, 0)[..., None], axis=-2)
+    c, s = np.cos(phi), np.sin(phi)
+    return torch.from_numpy(np.stack([c * pj[..., 0] + s * pj[..., 1], -s * pj[..., 0] + c * pj[..., 1]], -1)
+                            .astype(np.float32))
+
+
+@torch.no_grad()
+def agreement(net: TeamNet, sizes=(3, 6, 9), states: int = 1000) -> list[float]:
+    net.eval()
+    rng, out = np.random.default_rng(EVAL_SEED), []
+    for n in sizes:
+        b = label(*random_states(rng, states, n, n), 360)
+        lg = net(b.own, b.intr, b.intr_mask, b.agent_mask)
+        lg = lg[0] if isinstance(lg, tuple) else lg
+        out.append((lg.argmax(-1) == b.label)[b.employed].float().mean().item())
+    net.train()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("variant", choices=("learned", "w0", "oracle", "aux", "pairs"))
+    ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--hidden", type=int, default=128)
+    ap.add_argument("--feat", type=int, default=128)
+    ap.add_argument("--batch", type=int, default=256, help="states per step, split over 4 team sizes")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    cls = {"oracle": Oracle, "aux": Aux, "pairs": Pairs}.get(args.variant, TeamNet)
+    net = cls(Config(width=0 if args.variant == "w0" else 1, hidden=args.hidden, feat=args.feat))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=5e-5)
+    weights = size_weights(9, 1.5)
+    t0 = time.time()
+    print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, seed {args.seed}; agreement on {EVAL_SEED}")
+    for it in range(args.steps):
+        parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("lg", "lb", "xy", "xy_t", "emp", "emp_t")}
+        for _ in range(4):  # four team sizes per step, as trainer.train does
+            N, M = rng.choice(9, 2, p=weights) + 1
+            states = random_states(rng, args.batch // 4, N, M)
+            b = label(*states, 360)
+            out = net(b.own, b.intr, b.intr_mask, b.agent_mask)
+            lg = out[0] if isinstance(out, tuple) else out
+            parts["lg"].append(lg[b.employed])
+            parts["lb"].append(b.label[b.employed])
+            if isinstance(out, tuple):
+                parts["xy"].append(out[1][..., 1:][b.employed])
+                parts["xy_t"].append(aux_targets(*states)[b.employed])
+                parts["emp"].append(out[1][..., 0][b.agent_mask])
+                parts["emp_t"].append(b.employed[b.agent_mask].float())
+        cat = {k: torch.cat(v) for k, v in parts.items() if v}
+        loss = F.cross_entropy(cat["lg"], cat["lb"])
+        if "xy" in cat:
+            loss = loss + (F.mse_loss(cat["xy"], cat["xy_t"])
+                           + F.binary_cross_entropy_with_logits(cat["emp"], cat["emp_t"]))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if (it + 1) % 500 == 0:
+            acc = agreement(net)
+            print(f"{args.variant} step {it + 1} {time.time() - t0:.0f}s agreement n=3/6/9 "
+                  + " ".join(f"{a:.3f}" for a in acc), flush=True)
+
+
+if __name__ == "__main__":
+    main()
