@@ -19,12 +19,14 @@ def load(name: str) -> dict | None:
 
 
 cols = [("expert", "sizes_expert", "expert"), ("learned 360 w1", "sizes_fov360-w1", "policy"),
-        ("learned 180 w2", "sizes_fov180-w2", "policy"), ("greedy 360", "sizes_greedy360", "policy"),
+        ("learned 360 w1-n15", "sizes_fov360-w1-n15", "policy"), ("learned 180 w2", "sizes_fov180-w2", "policy"),
+        ("greedy 360", "sizes_greedy360", "policy"),
         ("greedy 180", "sizes_greedy180", "policy"), ("engineered 360", "sizes_engineered", "policy")]
 data = {c: load(f) for c, f, _ in cols}
 have = [(c, k) for c, _, k in cols if data[c]]
-print("| n | " + " | ".join(c for c, _ in have) + " | ratio 360 w1 | ratio 180 w2 |")
-print("|---:|" + "---:|" * (len(have) + 2))
+learned = [c for c, _ in have if c.startswith("learned")]
+print("| n | " + " | ".join(c for c, _ in have) + " | " + " | ".join(f"ratio {c[8:]}" for c in learned) + " |")
+print("|---:|" + "---:|" * (len(have) + len(learned)))
 for i in range(15):
     row, n = [], None
     for c, k in have:
@@ -35,7 +37,7 @@ for i in range(15):
         else:
             row.append("")
     ratios = [f"{data[c]['results'][i]['ratio']:.3f}" if data[c] and i < len(data[c]["results"]) else ""
-              for c in ("learned 360 w1", "learned 180 w2")]
+              for c in learned]
     if n is not None:
         print(f"| {n} | " + " | ".join(row) + " | " + " | ".join(ratios) + " |")
 
