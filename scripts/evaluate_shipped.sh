@@ -11,6 +11,8 @@ wait
 ev sizes_expert --model expert --sizes 1-15 --games 200 &
 wait
 ev sizes_fov360-w1-n15 --model models/fov360-w1-n15 --sizes 1-15 --games 200 &
+wait
+ev sizes_fov180-w2-n15 --model models/fov180-w2-n15 --sizes 1-15 --games 200 &
 ev sizes_greedy360 --model greedy --fov 360 --sizes 1-15 --games 200 &
 wait
 ev sizes_greedy180 --model greedy --fov 180 --sizes 1-15 --games 200 &

@@ -20,6 +20,7 @@ def load(name: str) -> dict | None:
 
 cols = [("expert", "sizes_expert", "expert"), ("learned 360 w1", "sizes_fov360-w1", "policy"),
         ("learned 360 w1-n15", "sizes_fov360-w1-n15", "policy"), ("learned 180 w2", "sizes_fov180-w2", "policy"),
+        ("learned 180 w2-n15", "sizes_fov180-w2-n15", "policy"),
         ("greedy 360", "sizes_greedy360", "policy"),
         ("greedy 180", "sizes_greedy180", "policy"), ("engineered 360", "sizes_engineered", "policy")]
 data = {c: load(f) for c, f, _ in cols}
