@@ -9,7 +9,6 @@ ev sizes_fov360-w1 --model models/fov360-w1 --sizes 1-15 --games 200 &
 ev sizes_fov180-w2 --model models/fov180-w2 --sizes 1-15 --games 200 &
 wait
 ev sizes_expert --model expert --sizes 1-15 --games 200 &
-wait
 ev sizes_fov360-w1-n15 --model models/fov360-w1-n15 --sizes 1-15 --games 200 &
 wait
 ev sizes_fov180-w2-n15 --model models/fov180-w2-n15 --sizes 1-15 --games 200 &

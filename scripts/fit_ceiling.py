@@ -34,16 +34,20 @@ from trainer.model import Config, TeamNet, intruder_features, mlp, quantize
 EVAL_SEED = 999  # the held-out placements (training draws from --seed)
 
 
+def hear(net: TeamNet, msg: torch.Tensor, agent_mask: torch.Tensor) -> torch.Tensor:
+    """sum_k sigma(msg_k) over every live teammate (own included), as TeamNet.forward: (B, N, F)."""
+    B, N = agent_mask.shape
+    sig = net.sigma(msg)  # (B, N_send, F)
+    return torch.einsum("brs,bsf->brf", agent_mask.unsqueeze(1).expand(B, N, N).to(sig.dtype), sig)
+
+
 class Oracle(TeamNet):
     """Message = own angle / 2 pi, quantized: a fixed protocol that carries the sender's position."""
 
     def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
-        B, N = agent_mask.shape
         rho = self.perceive(own, intr, intr_mask)  # (B, N, 2F)
         msg = quantize(((torch.atan2(own[..., 1], own[..., 0]) / (2 * math.pi)) % 1.0).unsqueeze(-1))  # (B, N, 1)
-        sig = self.sigma(msg)
-        heard = torch.einsum("brs,bsf->brf", agent_mask.unsqueeze(1).expand(B, N, N).to(sig.dtype), sig)
-        return self.nu(torch.cat([rho, heard], -1))
+        return self.nu(torch.cat([rho, hear(self, msg, agent_mask)], -1))
 
 
 class Aux(TeamNet):
@@ -54,11 +58,8 @@ class Aux(TeamNet):
         self.aux = nn.Linear(cfg.hidden, 3)
 
     def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
-        B, N = agent_mask.shape
         rho = self.perceive(own, intr, intr_mask)
-        sig = self.sigma(self.encode(rho))
-        heard = torch.einsum("brs,bsf->brf", agent_mask.unsqueeze(1).expand(B, N, N).to(sig.dtype), sig)
-        h = self.nu[:-1](torch.cat([rho, heard], -1))  # (B, N, H)
+        h = self.nu[:-1](torch.cat([rho, hear(self, self.encode(rho), agent_mask)], -1))  # (B, N, H)
         return self.nu[-1](h), self.aux(h)
 
 
@@ -79,7 +80,7 @@ class Pairs(TeamNet):
         rho = torch.cat([self.rho_d(own), (a * m).sum(-2)], -1)
         recv = agent_mask.unsqueeze(1).expand(B, N, N).to(a.dtype)  # (B, receiver, sender)
         sig = self.sigma(self.encode(rho))  # (B, N, F)
-        heard = torch.einsum("brs,bsf->brf", recv, sig)
+        heard = torch.einsum("brs,bsf->brf", recv, sig)  # as hear(), but sig and recv are reused below
         h = F.leaky_relu(self.pk(sig)[:, None, :, None, :] + self.pj(a)[:, :, None, :, :], 0.01)  # (B, N, N, M, H)
         h = (h * m[:, :, None] * recv[..., None, None]).sum((2, 3))  # (B, N, H)
         return self.nu(torch.cat([rho, heard, self.po(h)], -1))

@@ -2,10 +2,11 @@
 distribution), for the defenders the expert employs:
 
   - how often its matching gives a defender the intruder it beats by the largest margin (its
-    "greedy" target), and how often the greedy move is the expert's move;
+    "best-margin" target; the `greedy` baseline instead chases the closest winnable intruder), and
+    how often the move toward that target is the expert's move;
   - how often the expert's target and move change when every agent is nudged by sigma (Gaussian,
     in radians for defenders and in position for intruders; one step moves an agent 0.01);
-  - optionally, a model's agreement with the expert, split by whether the greedy move is right.
+  - optionally, a model's agreement with the expert, split by whether the best-margin move is right.
 
     python scripts/label_structure.py [--model models/fov360-w1] [--sizes 3,6,9,15] [--states 4000]
 """
@@ -48,9 +49,10 @@ def main() -> None:
         m = load_model(args.model)
         pol = team_policy(m.psi, m.mu)
     rng = np.random.default_rng(args.seed)
-    head = "| n | target = greedy | move = greedy | " + " | ".join(f"target / move change, sigma {s}" for s in SIGMAS)
+    head = "| n | target = best-margin | move = best-margin | " + " | ".join(
+        f"target / move change, sigma {s}" for s in SIGMAS)
     if pol:
-        head += " | model: all | greedy move right | greedy move wrong (share) |"
+        head += " | model: all | best-margin move right | best-margin move wrong (share) |"
     print(head + ("" if pol else " |"))
     print("|" + "---:|" * (3 + len(SIGMAS) + (3 if pol else 0)))
     for n in parse_sizes(args.sizes):
@@ -58,9 +60,9 @@ def main() -> None:
         act, emp = expert_actions(phi, p, da, ia, hold_tol=HOLD_TOL, checked=False)
         j = assign(phi, p, da, ia)
         V, win = _margins(phi, p, da, ia, EPS)
-        g = np.where(win, EPS - V, -np.inf).argmax(-1)  # (B, N): the intruder I beat by the most
-        g_act = chase(phi, heading(phi, np.take_along_axis(p, g[..., None], -2)), HOLD_TOL)
-        row = [f"{(g == j)[emp].mean():.3f}", f"{(g_act == act)[emp].mean():.3f}"]
+        best = np.where(win, EPS - V, -np.inf).argmax(-1)  # (B, N): the intruder I beat by the most
+        best_act = chase(phi, heading(phi, np.take_along_axis(p, best[..., None], -2)), HOLD_TOL)
+        row = [f"{(best == j)[emp].mean():.3f}", f"{(best_act == act)[emp].mean():.3f}"]
         for s in SIGMAS:
             phi2, p2 = nudge(rng, phi, p, s)
             act2, emp2 = expert_actions(phi2, p2, da, ia, hold_tol=HOLD_TOL, checked=False)
@@ -68,7 +70,7 @@ def main() -> None:
             row.append(f"{(assign(phi2, p2, da, ia) != j)[both].mean():.3f} / {(act2 != act)[both].mean():.3f}")
         if pol:
             ok = pol(observe(phi, da, p, ia, 360)) == act
-            right = g_act == act
+            right = best_act == act
             row += [f"{ok[emp].mean():.3f}", f"{ok[emp & right].mean():.3f}",
                     f"{ok[emp & ~right].mean():.3f} ({(emp & ~right).sum() / emp.sum():.3f})"]
         print(f"| {n} | " + " | ".join(row) + " |", flush=True)

@@ -26,7 +26,8 @@ cols = [("expert", "sizes_expert", "expert"), ("learned 360 w1", "sizes_fov360-w
 data = {c: load(f) for c, f, _ in cols}
 have = [(c, k) for c, _, k in cols if data[c]]
 learned = [c for c, _ in have if c.startswith("learned")]
-print("| n | " + " | ".join(c for c, _ in have) + " | " + " | ".join(f"ratio {c[8:]}" for c in learned) + " |")
+ratio_heads = [f"ratio {c.removeprefix('learned ')}" for c in learned]
+print("| n | " + " | ".join(c for c, _ in have) + " | " + " | ".join(ratio_heads) + " |")
 print("|---:|" + "---:|" * (len(have) + len(learned)))
 for i in range(15):
     row, n = [], None
