@@ -166,8 +166,8 @@ def sim(
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
     link = _link(drop, loss, burst, latency_ms, jitter_ms, duplicate, reorder, reorder_ms)
+    from agentnet.simulator import SimConfig, SimService
     from agentnet.zconf import open_session
-    from sim.service import SimConfig, SimService
 
     cfg = SimConfig(team=team, n=n, games=games, seed=seed, fov=fov, first_index=first_index,
                     mode="realtime" if rate else "lockstep", rate_hz=rate or 100.0, start_timeout_s=start_timeout,

@@ -167,7 +167,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     """Run a scenario to the end and return its report: the results dict of DESIGN.md section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
     `on_start(team, logs)` is called once the router is up."""
-    from sim.service import SimConfig, SimService
+    from agentnet.simulator import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
     model = load_model(sc.model)  # a missing or broken model fails here, before anything starts

@@ -10,8 +10,8 @@ DESIGN.md section 7 with the expert's captures on the same games beside the team
 Modes: lockstep (wait for every live agent's action, up to a deadline; reproducible) and realtime
 (step at a fixed rate with whatever actions arrived).
 
-The only sim module that imports zenoh and agentnet.wire; the caller opens the session
-(agentnet.zconf), so the service itself has no network settings.
+It lives in the runtime so that `sim` stays a pure game library (numpy/scipy only); the caller opens
+the session (agentnet.zconf), so the service itself has no network settings.
 """
 
 from __future__ import annotations
