@@ -59,6 +59,16 @@ def table(rep: dict) -> str:
     return "\n".join(out)
 
 
+def shown(model: str) -> str:
+    """A model folder as the user gave it: relative to the working directory, else to the repository
+    (`models/fov180-w2`), not the absolute path the launch resolved it to."""
+    p = Path(model)
+    for base in (Path.cwd(), ROOT):
+        if p.is_absolute() and p.is_relative_to(base):
+            return str(p.relative_to(base))
+    return str(p)
+
+
 def picture(rep: dict, path: Path, game: int = 0) -> Path:
     """One game under each link condition, side by side."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -74,7 +84,7 @@ def picture(rep: dict, path: Path, game: int = 0) -> Path:
         title = (f"game {pg['index']}, {r['results'][0]['n']} vs {r['results'][0]['n']}, drop "
                  f"{r['sweep_point']['drop']:g}: team {pg['policy']}, expert {pg['expert']}")
         plot_game(r["traj"], game=game, ax=fig.add_subplot(1, len(runs), k + 1), title=title)
-    fig.suptitle(f"agentnet demo: {rep['runs'][0]['model']}")
+    fig.suptitle(f"agentnet demo: {shown(rep['runs'][0]['model'])}")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90, bbox_inches="tight")

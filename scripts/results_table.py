@@ -1,7 +1,13 @@
-"""Markdown tables from results/*.json (trainer eval --json): captures vs team size, the
-issue's ratio checks, and the drop sweep.
+"""Markdown tables from the evaluation files in results/ (`trainer eval --json`, `agentnet launch --json`)
+and docs/expert_captures.json (`python -m sim.demo`). The tables in README.md and docs/*.md are these.
 
-    python scripts/results_table.py [results]
+    python scripts/results_table.py                  # every table
+    python scripts/results_table.py headline drop    # the named ones
+    python scripts/results_table.py --check          # README.md and docs/*.md hold exactly these tables
+
+In a page, a generated table starts on the line after `<!-- results_table.py NAME -->`. --check
+regenerates every such table from the files and exits 1, printing the table it expected, when a page
+differs (after new results, paste the printed table in). It also fails on an unknown NAME.
 """
 
 from __future__ import annotations
@@ -10,7 +16,9 @@ import json
 import sys
 from pathlib import Path
 
-folder = Path(sys.argv[1] if len(sys.argv) > 1 else "results")
+ROOT = Path(__file__).resolve().parents[1]
+folder = ROOT / "results"
+MARK = "<!-- results_table.py "
 
 
 def load(name: str) -> dict | None:
@@ -18,101 +26,226 @@ def load(name: str) -> dict | None:
     return json.loads(f.read_text()) if f.exists() else None
 
 
-cols = [("expert", "sizes_expert", "expert"), ("learned 360 w1", "sizes_fov360-w1", "policy"),
-        ("learned 360 w1-n15", "sizes_fov360-w1-n15", "policy"), ("learned 180 w2", "sizes_fov180-w2", "policy"),
-        ("learned 180 w2-n15", "sizes_fov180-w2-n15", "policy"),
-        ("greedy 360", "sizes_greedy360", "policy"),
-        ("greedy 180", "sizes_greedy180", "policy"), ("engineered 360", "sizes_engineered", "policy")]
-data = {c: load(f) for c, f, _ in cols}
-have = [(c, k) for c, _, k in cols if data[c]]
-learned = [c for c, _ in have if c.startswith("learned")]
-ratio_heads = [f"ratio {c.removeprefix('learned ')}" for c in learned]
-print("| n | " + " | ".join(c for c, _ in have) + " | " + " | ".join(ratio_heads) + " |")
-print("|---:|" + "---:|" * (len(have) + len(learned)))
-for i in range(15):
-    row, n = [], None
-    for c, k in have:
-        r = data[c]["results"][i] if i < len(data[c]["results"]) else None
-        if r:
-            n = r["n"]
-            row.append(f"{r['expert_captures' if k == 'expert' else 'policy_captures']:.2f}")
-        else:
-            row.append("")
-    ratios = [f"{data[c]['results'][i]['ratio']:.3f}" if data[c] and i < len(data[c]["results"]) else ""
-              for c in learned]
-    if n is not None:
-        print(f"| {n} | " + " | ".join(row) + " | " + " | ".join(ratios) + " |")
+def by_n(d: dict | None, key: str = "ratio") -> dict[int, float]:
+    return {r["n"]: r[key] for r in d["results"]} if d else {}
 
 
-def by_n(d: dict) -> dict[int, float]:
-    return {r["n"]: r["ratio"] for r in d["results"]}
+def row(cells) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
-def ratios(name: str) -> dict[int, float]:
-    d = load(name)
-    return by_n(d) if d else {}
+def head(cells, right: int) -> list[str]:
+    """Header and rule: the first len(cells) - right columns left-aligned, the rest right-aligned."""
+    return [row(cells), "|" + "---|" * (len(cells) - right) + "---:|" * right]
 
 
-print()
-a, b = ratios("sizes_fov360-w1"), ratios("sizes_fov180-w2")
-d30, d0 = ratios("dropcheck_fov360-w1-drop30_0.3"), ratios("dropcheck_fov360-w1_0.3")
-checks = [
-    ("fov360-w1", "n <= 3", ">= 0.95", [a.get(n) for n in (1, 2, 3)], 0.95),
-    ("fov360-w1", "every n <= 9", ">= 0.90", [a.get(n) for n in range(1, 10)], 0.90),
-    ("fov360-w1", "n = 15", ">= 0.80", [a.get(15)], 0.80),
-    ("fov180-w2", "every n <= 9", ">= 0.85", [b.get(n) for n in range(1, 10)], 0.85),
-    ("fov180-w2", "n = 15", ">= 0.75", [b.get(15)], 0.75),
-    ("fov360-w1-drop30", "drop 0.3, every n <= 9", ">= 0.85", [d30.get(n) for n in range(1, 10)], 0.85),
-]
-print("| model | condition | target | measured (worst n) | met |")
-print("|---|---|---|---|---|")
-for m, cond, tgt, vals, thr in checks:
-    vals = [v for v in vals if v is not None]
-    if not vals:
-        print(f"| {m} | {cond} | {tgt} | not measured | |")
-        continue
-    print(f"| {m} | {cond} | {tgt} | {min(vals):.3f} | {'yes' if min(vals) >= thr else 'no'} |")
-if d30 and d0:
-    worse = [n for n in range(1, 10) if d30.get(n, 0) <= d0.get(n, 0)]
-    print(f"\nAt drop 0.3 (n <= 9), comm-dropout model vs plain fov360-w1: mean ratio "
-          f"{sum(d30.values()) / len(d30):.3f} vs {sum(d0.values()) / len(d0):.3f}; "
-          f"not above it at n = {worse or 'none'}")
+# name in the tables, results file, which mean it holds (expert or policy)
+SIZES = [("expert", "sizes_expert", "expert"),
+         ("fov360-w1", "sizes_fov360-w1", "policy"), ("fov360-w1-n15", "sizes_fov360-w1-n15", "policy"),
+         ("fov180-w2", "sizes_fov180-w2", "policy"), ("fov180-w2-n15", "sizes_fov180-w2-n15", "policy"),
+         ("greedy 360°", "sizes_greedy360", "policy"), ("greedy 180°", "sizes_greedy180", "policy"),
+         ("engineered 360°", "sizes_engineered", "policy")]
 
 
-abl = [("a-paper", "paper perception (absolute x, y), random states, one size per step"),
-       ("b-body", "body-frame perception"),
-       ("c-dagger", "+ 3 DAgger rounds on the policy's own games"),
-       ("d-sizebias", "+ sizes biased to large teams"),
-       ("e-mixed", "+ 4 team sizes mixed in every step (the shipped recipe)")]
-rows = [(name, what, load(f"ablation_{name}")) for name, what in abl]
-if any(d for _, _, d in rows):
-    print("\n| variant (360 deg, w = 1, 3,000 steps, cumulative) | n = 3 | n = 6 | n = 9 | n = 15 |")
-    print("|---|---:|---:|---:|---:|")
-    for name, what, d in rows:
-        r = by_n(d) if d else {}
-        print(f"| {name}: {what} | " + " | ".join(f"{r[n]:.3f}" if n in r else "" for n in (3, 6, 9, 15)) + " |")
+def headline() -> list[str]:
+    """Mean captures per game against team size: expert, shipped models, baselines."""
+    cols = [(c, load(f), k) for c, f, k in SIZES]
+    cols = [(c, d, k) for c, d, k in cols if d]
+    means = [by_n(d, f"{k}_captures") for _, d, k in cols]
+    out = head(["n"] + [c for c, _, _ in cols], len(cols) + 1)
+    for n in sorted(set().union(*means)):
+        out.append(row([n] + [f"{m[n]:.2f}" if n in m else "" for m in means]))
+    return out
 
-widths = {(fov, w): load(f"width_fov{fov}_w{w}") for fov in (360, 180) for w in range(8)}
-if any(widths.values()):
-    ws = sorted({w for (_, w), d in widths.items() if d})
-    print("\n| fov | " + " | ".join(f"w = {w}" for w in ws) + " |")
-    print("|---|" + "---:|" * len(ws))
-    for fov in (360, 180):
-        cells = []
-        for w in ws:
-            d = widths[(fov, w)]
-            cells.append(" / ".join(f"{by_n(d)[n]:.2f}" for n in (3, 6, 9)) if d else "")
-        print(f"| {fov} | " + " | ".join(cells) + " |")
-    print("(ratio to the expert at n = 3 / 6 / 9)")
 
-drops = sorted({float(f.stem.rsplit("_", 1)[1]) for f in folder.glob("drop_*.json")})
-if drops:
-    print("\n| drop | " + " | ".join(f"{p:g}" for p in drops) + " |")
-    print("|---|" + "---:|" * len(drops))
+def sizes() -> list[str]:
+    """Captures / expert captures against team size, with the expert's captures for scale."""
+    expert = by_n(load("sizes_expert"), "expert_captures")
+    cols = [(c, by_n(load(f))) for c, f, k in SIZES if k == "policy" and load(f)]
+    out = head(["n", "expert captures"] + [c for c, _ in cols], len(cols) + 2)
+    for n in sorted(expert):
+        out.append(row([n, f"{expert[n]:.2f}"] + [f"{r[n]:.3f}" if n in r else "" for _, r in cols]))
+    return out
+
+
+def dropcheck() -> list[str]:
+    """At 30 % message drop: the comm-dropout model against the same model trained without it."""
+    plain, d30 = by_n(load("dropcheck_fov360-w1_0.3")), by_n(load("dropcheck_fov360-w1-drop30_0.3"))
+    out = head(["n", "fov360-w1", "fov360-w1-drop30"], 3)
+    for n in sorted(plain):
+        out.append(row([n, f"{plain[n]:.3f}", f"{d30[n]:.3f}" if n in d30 else ""]))
+    if plain and d30:
+        out.append(row(["mean", f"{sum(plain.values()) / len(plain):.3f}", f"{sum(d30.values()) / len(d30):.3f}"]))
+    return out
+
+
+def _three(r: dict[int, float], ns=(3, 6, 9)) -> str:
+    return " / ".join(f"{r[n]:.2f}" for n in ns)
+
+
+def drop() -> list[str]:
+    """trainer eval --drop p: ratio to the expert at n = 3 / 6 / 9 against the message drop rate."""
+    drops = sorted({float(f.stem.rsplit("_", 1)[1]) for f in folder.glob("drop_*.json")})
+    out = head(["drop"] + [f"{p:g}" for p in drops], len(drops))
     for m in ("fov360-w1", "fov360-w1-drop30"):
         cells = []
         for p in drops:
             d = load(f"drop_{m}_{p:g}")
-            cells.append(" / ".join(f"{by_n(d)[n]:.2f}" for n in (3, 6, 9)) if d else "")
-        print(f"| {m} | " + " | ".join(cells) + " |")
-    print("(ratio to the expert at n = 3 / 6 / 9, 100 paired games per size)")
+            cells.append(_three(by_n(d)) if d else "")
+        out.append(row([m] + cells))
+    return out
+
+
+def runtime_drop() -> list[str]:
+    """agentnet launch scenarios/drop-sweep.toml: mean captures per game against the drop rate, and
+    the drop rate the links measured."""
+    reps = {m: json.loads((folder / "runtime" / f"drop-{f}.json").read_text())
+            for m, f in (("fov360-w1", "plain"), ("fov360-w1-drop30", "drop30"))
+            if (folder / "runtime" / f"drop-{f}.json").exists()}
+    if not reps:
+        return []
+    first = next(iter(reps.values()))
+    drops = [r["sweep_point"]["drop"] for r in first["runs"]]
+    out = head(["drop"] + [f"{p:g}" for p in drops], len(drops))
+    out.append(row(["expert"] + [f"{r['results'][0]['expert_captures']:.2f}" for r in first["runs"]]))
+    for m, rep in reps.items():
+        out.append(row([m] + [f"{r['results'][0]['policy_captures']:.2f}" for r in rep["runs"]]))
+    for m, rep in reps.items():
+        out.append(row([f"measured drop, {m}"] + [f"{r['link']['measured_drop_rate']:.3f}" for r in rep["runs"]]))
+    for m, rep in reps.items():
+        out.append(row([f"bytes per message, {m}"] + [f"{r['bytes_per_msg']:.2f}" for r in rep["runs"]]))
+    return out
+
+
+def width() -> list[str]:
+    """scripts/width_sweep.sh: ratio to the expert at n = 3 / 6 / 9 against the message width."""
+    widths = {(fov, w): load(f"width_fov{fov}_w{w}") for fov in (360, 180) for w in range(8)}
+    ws = sorted({w for (_, w), d in widths.items() if d})
+    out = head(["fov"] + [f"w = {w}" for w in ws], len(ws))
+    for fov in (360, 180):
+        out.append(row([f"{fov}°"] + [_three(by_n(widths[(fov, w)])) if widths[(fov, w)] else "" for w in ws]))
+    return out
+
+
+ABLATION = [("a-paper", "paper perception (absolute x, y), random states, one size per step"),
+            ("b-body", "body-frame perception"),
+            ("c-dagger", "+ 3 DAgger rounds on the policy's own games"),
+            ("d-sizebias", "+ sizes biased to large teams"),
+            ("e-mixed", "+ 4 team sizes mixed in every step (the shipped recipe)")]
+
+
+def _four(r: dict[int, float], ns=(3, 6, 9, 15)) -> list[str]:
+    return [f"{r[n]:.3f}" if n in r else "" for n in ns]
+
+
+def ablation() -> list[str]:
+    """scripts/ablation.sh: each variant adds one ingredient to the one before."""
+    out = head(["variant (360°, w = 1, 3,000 steps, cumulative)", "n = 3", "n = 6", "n = 9", "n = 15"], 4)
+    for name, what in ABLATION:
+        out.append(row([f"{name}: {what}"] + _four(by_n(load(f"ablation_{name}")))))
+    return out
+
+
+def resumed() -> list[str]:
+    """The shipped 15,000-step exports against the same runs resumed to their planned 20,000 steps."""
+    pairs = [("fov360-w1", "drop 0", "sizes_fov360-w1", "resumed20k_fov360-w1"),
+             ("fov180-w2", "drop 0", "sizes_fov180-w2", "resumed20k_fov180-w2"),
+             ("fov360-w1", "drop 0.3", "dropcheck_fov360-w1_0.3", "resumed20k_dropcheck_fov360-w1_0.3"),
+             ("fov360-w1-drop30", "drop 0.3", "dropcheck_fov360-w1-drop30_0.3",
+              "resumed20k_dropcheck_fov360-w1-drop30_0.3")]
+    out = head(["model", "condition", "n = 3", "n = 6", "n = 9", "n = 15"], 4)
+    for m, cond, a, b in pairs:
+        ra, rb = by_n(load(a)), by_n(load(b))
+        out.append(row([m, cond] + [f"{ra[n]:.3f} / {rb[n]:.3f}" if n in ra and n in rb else ""
+                                    for n in (3, 6, 9, 15)]))
+    return out
+
+
+# results file, options on top of `trainer train --fov 360 --width 1 --dagger 6`, steps
+VARIANTS = [("sizes_fov360-w1", "shipped `fov360-w1`: `--seed 1` (128 wide, 3 layers)", "15,001"),
+            ("resumed20k_fov360-w1", "the same run resumed to its planned end", "20,000"),
+            ("exp_l4", "`--seed 3 --layers 4`", "13,000"),
+            ("exp_l5", "`--seed 3 --layers 5`", "10,000"),
+            ("exp_b1024", "`--seed 3 --batch 1024 --lr 0.002`", "6,000"),
+            ("exp_nmax12", "`--seed 3 --n-max 12`", "15,000"),
+            ("exp_nmax12s1", "`--seed 1 --n-max 12`", "15,000"),
+            ("exp_nmax15", "`--seed 3 --n-max 15`: shipped as `fov360-w1-n15`", "12,000"),
+            ("exp_nmax15s5", "`--seed 5 --n-max 15`", "12,000"),
+            ("exp_nmax15s7", "`--seed 7 --n-max 15`", "12,000"),
+            ("sizes_fov180-w2", "180°, w = 2: shipped `fov180-w2`, `--fov 180 --width 2 --seed 1`", "15,001"),
+            ("exp_nmax15_fov180", "180°, w = 2: `--fov 180 --width 2 --seed 3 --n-max 15`: shipped as "
+                                  "`fov180-w2-n15`", "12,000")]
+
+
+def variants() -> list[str]:
+    """Longer, deeper, bigger batches, larger training teams: ratio to the expert, 200 games per size."""
+    out = head(["variant", "results file", "steps", "n = 3", "n = 6", "n = 9", "n = 15"], 5)
+    for f, what, steps in VARIANTS:
+        d = load(f)
+        if d:
+            out.append(row([what, f"`{f}.json`", steps] + _four(by_n(d))))
+    return out
+
+
+def baselines() -> list[str]:
+    """python -m sim.demo --games 200 --seed 7: the expert and the baselines on the same games, and the
+    size of the expert's matching at the start (docs/expert_captures.json)."""
+    f = ROOT / "docs" / "expert_captures.json"
+    if not f.exists():
+        return []
+    d = json.loads(f.read_text())
+    pols = [("expert", "expert"), ("greedy-360", "greedy 360°"), ("greedy-180", "greedy 180°"),
+            ("engineered-360", "engineered 360°")]
+    out = head(["n"] + [c for _, c in pols] + ["expert matching at t = 0", "expert >= matching"], len(pols) + 3)
+    for r in d["results"]:
+        games = r["games"]
+        held = round(r["expert_at_least_initial_matching"] * games)
+        out.append(row([r["n"]] + [f"{r['captures'][p]:.2f}" for p, _ in pols]
+                       + [f"{r['initial_matching']:.2f}", f"{held} of {games}"]))
+    return out
+
+
+TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
+          "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "resumed": resumed,
+          "variants": variants, "baselines": baselines}
+
+
+def pages() -> list[Path]:
+    return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def check() -> int:
+    bad = 0
+    for page in pages():
+        lines = page.read_text().splitlines()
+        for i, line in enumerate(lines):
+            if not line.startswith(MARK):
+                continue
+            name = line[len(MARK):].split()[0]
+            where = f"{page.relative_to(ROOT)}:{i + 1}"
+            if name not in TABLES:
+                print(f"{where}: unknown table {name!r} (known: {', '.join(TABLES)})")
+                bad += 1
+                continue
+            j = i + 1
+            while j < len(lines) and lines[j].startswith("|"):
+                j += 1
+            want = TABLES[name]()
+            if lines[i + 1:j] != want:
+                print(f"{where}: table {name!r} is not what results/ gives; expected:\n" + "\n".join(want) + "\n")
+                bad += 1
+    print(f"FAIL: {bad} table(s) differ" if bad else "ok: every marked table matches results/")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    if args == ["--check"]:
+        sys.exit(check())
+    unknown = [a for a in args if a not in TABLES]
+    if unknown:
+        sys.exit(f"unknown table(s) {unknown}; known: {', '.join(TABLES)}, or --check")
+    for name in args or TABLES:
+        print(f"{MARK}{name} -->")
+        print("\n".join(TABLES[name]()))
+        print()
