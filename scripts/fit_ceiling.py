@@ -10,8 +10,12 @@ random n vs n placements every 500 steps. Variants:
              body-frame position of my assigned intruder (dropped at export, so the contract holds)
     pairs    learned, plus a sum over (teammate message, intruder) pairs inside nu: a fifth module,
              outside DESIGN.md section 5, to test whether separate pooling is the limit
+    scan-exact     arch "scan", message byte 0 fixed to the sender's angle (teammate bearings exact)
+    scan-unshaped  arch "scan", learned message, no help to make it a bearing
+    scan           arch "scan", learned message plus the training-only bearing loss (the shipped recipe)
 
     python scripts/fit_ceiling.py oracle [--steps 4000] [--seed 5] [--hidden 128] [--feat 128]
+    python scripts/fit_ceiling.py scan [--scan-dim 64] [--scan-layers 1] [--bearing-loss 1.0]
 
 One core, about 5 minutes per 4,000 steps for the first three (pairs: about 10).
 """
@@ -110,30 +114,43 @@ def agreement(net: TeamNet, sizes=(3, 6, 9), states: int = 1000) -> list[float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("variant", choices=("learned", "w0", "oracle", "aux", "pairs"))
+    ap.add_argument("variant", choices=("learned", "w0", "oracle", "aux", "pairs", "scan-exact", "scan-unshaped",
+                                        "scan"))
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--feat", type=int, default=128)
     ap.add_argument("--batch", type=int, default=256, help="states per step, split over 4 team sizes")
+    ap.add_argument("--scan-dim", type=int, default=64)
+    ap.add_argument("--scan-layers", type=int, default=1)
+    ap.add_argument("--bearing-loss", type=float, default=1.0, help="weight of the bearing loss (variant scan)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     cls = {"oracle": Oracle, "aux": Aux, "pairs": Pairs}.get(args.variant, TeamNet)
-    net = cls(Config(width=0 if args.variant == "w0" else 1, hidden=args.hidden, feat=args.feat))
+    scan = args.variant.startswith("scan")
+    net = cls(Config(width=0 if args.variant == "w0" else 1, hidden=args.hidden, feat=args.feat,
+                     arch="scan" if scan else "deepsets", scan_dim=args.scan_dim, scan_layers=args.scan_layers,
+                     bearing="exact" if args.variant == "scan-exact" else "learned"))
+    shaped = args.bearing_loss if args.variant == "scan" else 0.0
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=5e-5)
     weights = size_weights(9, 1.5)
     t0 = time.time()
-    print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, seed {args.seed}; agreement on {EVAL_SEED}")
+    print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, scan {args.scan_layers}x{args.scan_dim} "
+          f"(if scan), seed {args.seed}; agreement on {EVAL_SEED}", flush=True)
     for it in range(args.steps):
-        parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("lg", "lb", "xy", "xy_t", "emp", "emp_t")}
+        parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("lg", "lb", "xy", "xy_t", "emp", "emp_t", "bear")}
         for _ in range(4):  # four team sizes per step, as trainer.train does
             N, M = rng.choice(9, 2, p=weights) + 1
             states = random_states(rng, args.batch // 4, N, M)
             b = label(*states, 360)
-            out = net(b.own, b.intr, b.intr_mask, b.agent_mask)
+            out = net(b.own, b.intr, b.intr_mask, b.agent_mask, aux=True) if shaped else net(
+                b.own, b.intr, b.intr_mask, b.agent_mask)
+            if shaped:
+                out, err = out
+                parts["bear"].append(err[b.agent_mask])
             lg = out[0] if isinstance(out, tuple) else out
             parts["lg"].append(lg[b.employed])
             parts["lb"].append(b.label[b.employed])
@@ -147,6 +164,8 @@ def main() -> None:
         if "xy" in cat:
             loss = loss + (F.mse_loss(cat["xy"], cat["xy_t"])
                            + F.binary_cross_entropy_with_logits(cat["emp"], cat["emp_t"]))
+        if "bear" in cat:
+            loss = loss + shaped * cat["bear"].mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -12,21 +12,24 @@ from sim.game import initial_states
 from sim.observe import observe
 from trainer.data import label, random_states
 from trainer.evaluate import evaluate, parse_sizes, team_policy
-from trainer.export import Mu, Psi, export_model
+from trainer.export import Psi, export_model, make_mu
 from trainer.model import Config, TeamNet
 from trainer.train import TrainConfig, train
 
 TINY = dict(hidden=12, feat=12, layers=2)
+SCAN = dict(arch="scan", scan_dim=8)
+ARCHS = {"deepsets": {}, "scan": SCAN, "scan-2layer": dict(SCAN, scan_layers=2),
+         "scan-exact": dict(SCAN, bearing="exact")}
 
 
 def batch(fov=180, B=16, N=5, M=4, seed=0):
     return label(*random_states(np.random.default_rng(seed), B, N, M), fov)
 
 
-@pytest.fixture(scope="module")
-def net():
+@pytest.fixture(scope="module", params=list(ARCHS))
+def net(request):
     torch.manual_seed(0)
-    return TeamNet(Config(width=3, **TINY)).eval()
+    return TeamNet(Config(width=3, **TINY, **ARCHS[request.param])).eval()
 
 
 def test_psi_invariant_to_intruder_order(net):
@@ -43,13 +46,31 @@ def test_mu_invariant_to_intruders_and_messages(net):
     own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
     msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8)
     mm = torch.rand(own.shape[0], 5) > 0.3
-    mu = Mu(net)
+    mu = make_mu(net)
     logits = mu.logits
     pi, pm = torch.randperm(intr.shape[1]), torch.randperm(5)
     ref = logits(own, intr, seen, msgs, mm)
     assert torch.allclose(ref, logits(own, intr[:, pi], seen[:, pi], msgs, mm), atol=1e-5)
     assert torch.allclose(ref, logits(own, intr, seen, msgs[:, pm], mm[:, pm]), atol=1e-5)
     assert torch.equal(mu(own, intr, seen, msgs, mm), mu(own, intr[:, pi], seen[:, pi], msgs[:, pm], mm[:, pm]))
+
+
+def test_mu_ignores_padded_and_masked_slots(net):
+    b = batch()
+    own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
+    msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8)
+    mm = torch.rand(own.shape[0], 5) > 0.3
+    mm[:, 0] = True
+    logits = torch.jit.script(make_mu(net)).logits
+    ref = logits(own, intr, seen, msgs, mm)
+    # Extra slots holding junk but masked out, and masked slots rewritten with junk, change nothing.
+    junk_i, junk_m = torch.randn(own.shape[0], 3, 2) * 3, torch.randint(0, 256, (own.shape[0], 4, 3), dtype=torch.uint8)
+    pad = logits(own, torch.cat([intr, junk_i], 1), torch.cat([seen, torch.zeros(16, 3, dtype=torch.bool)], 1),
+                 torch.cat([msgs, junk_m], 1), torch.cat([mm, torch.zeros(16, 4, dtype=torch.bool)], 1))
+    assert torch.allclose(ref, pad, atol=1e-5)
+    rewritten = torch.where(mm.unsqueeze(-1), msgs, torch.randint_like(msgs, 0, 256))
+    intr2 = torch.where(seen.unsqueeze(-1), intr, torch.randn_like(intr))
+    assert torch.allclose(ref, logits(own, intr2, seen, rewritten, mm), atol=1e-5)
 
 
 def test_team_network_equivariant_in_agents(net):
@@ -69,10 +90,11 @@ def test_messages_are_exactly_w_bytes(w, tmp_path):
     assert m.manifest["width"] == w and m.manifest["bits"] == 8
 
 
-@pytest.mark.parametrize("body_frame", [True, False])  # False: the paper's perception
-def test_export_round_trip_matches_team_network(tmp_path, body_frame):
+@pytest.mark.parametrize("arch", list(ARCHS) + ["deepsets-paper"])  # paper: the paper's perception
+def test_export_round_trip_matches_team_network(tmp_path, arch):
     torch.manual_seed(1)
-    tn = TeamNet(Config(width=2, fov=180, body_frame=body_frame, **TINY)).eval()
+    opts = dict(body_frame=False) if arch == "deepsets-paper" else ARCHS[arch]
+    tn = TeamNet(Config(width=2, fov=180, **TINY, **opts)).eval()
     m = load_model(export_model(tn, tmp_path))
     s = initial_states(7, 3, np.arange(8))
     s.d_alive[:, 2] = False  # an absent agent
@@ -143,6 +165,23 @@ def test_tiny_training_resumes_reproducibly(tmp_path):
     assert m.manifest["training"]["iters"] == 40 and m.manifest["training"]["seed"] == 0
 
 
+def test_tiny_scan_trains_and_learns_a_bearing(tmp_path):
+    """The shaped recipe: the action loss plus the bearing loss, which makes the message a sort key."""
+    cfg = TrainConfig(iters=200, batch=32, dagger=1, dagger_games=2, n_max=4, lr=3e-3, bearing_loss=1.0,
+                      **TINY, **SCAN)
+    net = train(cfg, tmp_path, show_progress=False)
+    m = load_model(tmp_path)
+    assert m.manifest["arch"] == "scan" and m.manifest["network"]["scan_dim"] == 8
+    assert m.manifest["training"]["cpu_s"] > 0
+    b = batch(fov=360, B=64)
+    with torch.no_grad():
+        _, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, aux=True)
+        untrained = TeamNet(Config(width=1, **TINY, **SCAN))(b.own, b.intr, b.intr_mask, b.agent_mask, aux=True)[1]
+    assert err.mean() < 0.5 * untrained.mean()  # 1 - cos(decoded - true bearing)
+    logged = [json.loads(x)["bearing"] for x in (tmp_path / "log.jsonl").read_text().splitlines() if "bearing" in x]
+    assert len(logged) == 2 and logged[1] < logged[0]
+
+
 def test_manifest_records_the_probes(tmp_path):
     cfg = TrainConfig(iters=20, batch=16, dagger=0, n_max=3, probe_every=10, probe_games=2, **TINY)
     train(cfg, tmp_path, show_progress=False)
@@ -158,3 +197,9 @@ def test_bad_train_config(tmp_path):
         train(TrainConfig(width=9), tmp_path, show_progress=False)
     with pytest.raises(ValueError, match="--comm-dropout"):
         train(TrainConfig(comm_dropout=1.5), tmp_path, show_progress=False)
+    with pytest.raises(ValueError, match="--arch"):
+        train(TrainConfig(arch="lstm"), tmp_path, show_progress=False)
+    with pytest.raises(ValueError, match="--bearing-loss"):
+        train(TrainConfig(bearing_loss=1.0), tmp_path, show_progress=False)  # deepsets has no bearing
+    with pytest.raises(ValueError, match="--bearing exact"):
+        train(TrainConfig(arch="scan", bearing="exact", width=0), tmp_path, show_progress=False)

@@ -20,6 +20,8 @@ def _fail(msg: str) -> None:
 
 @app.command()
 def train(
+    arch: str = typer.Option("deepsets", help="deepsets: the paper's network; scan: a recurrence over items in "
+                             "bearing order (fits the matching far better)."),
     fov: int = typer.Option(360, help="Field of view: 360 or 180."),
     width: int = typer.Option(1, help="Message width w (values of 8 bits each), 0..7."),
     comm_dropout: float = typer.Option(0.0, help="Drop each received teammate message with this probability."),
@@ -36,6 +38,12 @@ def train(
     msg_norm: bool = typer.Option(False, help="Batch-norm on the message pre-activation."),
     msg_l1: float = typer.Option(0.0, help="L1 penalty on message values."),
     msg_l2: float = typer.Option(0.0, help="L2 penalty on message values."),
+    scan_dim: int = typer.Option(64, help="scan: GRU state size."),
+    scan_layers: int = typer.Option(1, help="scan: stacked GRU layers."),
+    bearing: str = typer.Option("learned", help="scan: learned (messages are learned) or exact (message byte 0 "
+                                "is fixed to the sender's angle: an oracle protocol, for ablations)."),
+    bearing_loss: float = typer.Option(0.0, help="scan: weight of a training-only loss that makes the decoded "
+                                       "message a bearing: 1 - cos(decoded - sender's true angle)."),
     n_max: int = typer.Option(9, help="Largest team size sampled in training."),
     size_bias: float = typer.Option(1.5, help="Half of the sizes are drawn ~ k**SIZE_BIAS (0: uniform)."),
     seed: int = typer.Option(0, help="Training seed (evaluate on another)."),
@@ -49,7 +57,8 @@ def train(
     from trainer.train import TrainConfig
     from trainer.train import train as run
 
-    cfg = TrainConfig(fov=fov, width=width, comm_dropout=comm_dropout, dagger=dagger,
+    cfg = TrainConfig(arch=arch, scan_dim=scan_dim, scan_layers=scan_layers, bearing=bearing,
+                      bearing_loss=bearing_loss, fov=fov, width=width, comm_dropout=comm_dropout, dagger=dagger,
                       dagger_games=dagger_games, iters=iters, batch=batch, groups=groups,
                       lr=lr, seed=seed, hidden=hidden, layers=layers, feat=feat, body_frame=not paper_perception,
                       msg_norm=msg_norm, msg_l1=msg_l1, msg_l2=msg_l2, n_max=n_max, size_bias=size_bias,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from pathlib import Path
 
 import torch
@@ -26,12 +27,40 @@ class Psi(nn.Module):
         self.rho_d, self.rho_a, self.tau, self.msg_bn = net.rho_d, net.rho_a, net.tau, net.msg_bn
         self.body_frame = net.cfg.body_frame
         self.width = net.cfg.width
+        self.exact = net.cfg.bearing == "exact"
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor) -> torch.Tensor:
         feats = self.rho_a(intruder_features(own, intr, self.body_frame))
         rho = torch.cat([self.rho_d(own), (feats * intr_mask.unsqueeze(-1).float()).sum(-2)], -1)
-        z = self.msg_bn(self.tau(rho))
-        return torch.round(torch.sigmoid(z) * 255.0)[:, : self.width].to(torch.uint8)
+        v = torch.sigmoid(self.msg_bn(self.tau(rho)))
+        if self.exact:  # byte 0 is the sender's own angle (the oracle protocol of bearing "exact")
+            ang = torch.remainder(torch.atan2(own[:, 1], own[:, 0]) / (2 * math.pi), 1.0)
+            v = torch.cat([ang.unsqueeze(-1), v[:, 1:]], -1)
+        return torch.round(v * 255.0)[:, : self.width].to(torch.uint8)
+
+
+class ScanMu(nn.Module):
+    """mu of arch "scan": the same Scan module the team network trains."""
+
+    def __init__(self, net: TeamNet):
+        super().__init__()
+        self.rho_d, self.rho_a, self.scan = net.rho_d, net.rho_a, net.scan
+        self.body_frame = net.cfg.body_frame
+
+    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
+                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+        return torch.argmax(self.logits(own, intr, intr_mask, msgs, msg_mask), -1) - 1
+
+    def logits(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
+               msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+        feats = self.rho_a(intruder_features(own, intr, self.body_frame)) * intr_mask.unsqueeze(-1).float()
+        rho = torch.cat([self.rho_d(own), feats.sum(-2)], -1)
+        return self.scan(own, rho, feats, intr, intr_mask, msgs.float() / 255.0, msg_mask)
+
+
+def make_mu(net: TeamNet) -> nn.Module:
+    """The per-agent mu of either architecture."""
+    return ScanMu(net) if net.cfg.arch == "scan" else Mu(net)
 
 
 class Mu(nn.Module):
@@ -67,10 +96,11 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
     for p in net.parameters():
         p.requires_grad_(False)
     torch.jit.script(Psi(net)).save(str(out / "psi.pt"))
-    torch.jit.script(Mu(net)).save(str(out / "mu.pt"))
+    torch.jit.script(make_mu(net)).save(str(out / "mu.pt"))
     cfg: Config = net.cfg
     manifest = {
         "format_version": FORMAT_VERSION,
+        "arch": cfg.arch,
         "width": cfg.width,
         "bits": 8,
         "fov": cfg.fov,

@@ -5,14 +5,24 @@ Per agent, four MLP modules (Leaky ReLU):
     msg   = quantize(tau(rho))                     w values in [0, 1] on 256 levels (w bytes)
     s     = sum_k sigma(msg_k)                     decoder, over received messages (own included)
     logit = nu([rho, s])                           over actions {-1, 0, +1}
-psi = tau . rho and mu = nu . [rho, sum sigma]. The team network runs them for every agent
-at once; comm-dropout drops each received message (not the agent's own) with prob. p.
+psi = tau . rho and mu = nu . [rho, sum sigma]. This is arch "deepsets", the paper's network.
+
+arch "scan" keeps rho, tau and the message, but one sum cannot turn the set into a matching:
+    (bearing_k, f_k) = sigma(msg_k)                  each message decodes to a point on the circle
+    seq   = sort by bearing relative to the agent:   itself, its seen intruders, its heard teammates
+    logit = nu([rho, biGRU(seq) at the agent's own place])
+On the circle each intruder is beaten by the defenders in an arc around it, and maximum matching of
+points to arcs is a sweep in angular order; a recurrence over that order can carry the sweep.
+
+The team network runs psi/mu for every agent at once; comm-dropout drops each received message
+(not the agent's own) with probability p.
 
 Shapes: B states, N agent slots, M intruder slots, w message width.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -22,8 +32,13 @@ ACTIONS = (-1, 0, 1)  # logit index -> action: clockwise, hold, counter-clockwis
 LEVELS = 255  # 8 bits: message value v in [0, 1] travels as round(v * 255)
 
 
+ARCHS = ("deepsets", "scan")
+BEARINGS = ("learned", "exact")
+
+
 @dataclass
 class Config:
+    arch: str = "deepsets"
     width: int = 1  # message values per agent (0 = no communication)
     fov: int = 360
     hidden: int = 128  # hidden layer size of every module
@@ -32,6 +47,9 @@ class Config:
     body_frame: bool = True  # rho_a sees the intruder in the agent's frame (DESIGN.md section 5)
     msg_norm: bool = False  # batch-norm on the message pre-activation
     comm_dropout: float = 0.0
+    scan_dim: int = 64  # scan: GRU state size per direction
+    scan_layers: int = 1  # scan: stacked GRU layers
+    bearing: str = "learned"  # scan: "exact" fixes message byte 0 to the sender's angle (an oracle protocol)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,11 +89,88 @@ def quantize(x: torch.Tensor) -> torch.Tensor:
     return x + (torch.round(x * LEVELS) / LEVELS - x).detach()
 
 
+def rotate_into(own: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Points (..., J, 2) in the frame where the agent at `own` (..., 2) sits on +x."""
+    c, s = own[..., 0:1], own[..., 1:2]
+    return torch.stack([c * pts[..., 0] + s * pts[..., 1], -s * pts[..., 0] + c * pts[..., 1]], -1)
+
+
+class Scan(nn.Module):
+    """sigma and nu of arch "scan", for K agents at once; scriptable, so training and export share it.
+
+    The agent's place in the bearing order splits the circle into two halves, and a bidirectional
+    recurrence read out at the agent is two sweeps that end there: one from the far side clockwise
+    round to the agent, one counter-clockwise. Each half is scanned as its own sequence ending at the
+    agent, so a call costs about L/2 recurrent steps instead of 2L (the recurrence, not its width, is
+    the cost of one call), and both halves go through one GRU call, told apart by a learned offset.
+    Absent items and those of the other half are zero and sorted to the front, and the GRU has no
+    bias: from a zero state a zero input stays exactly zero, so padded slots change nothing.
+    """
+
+    def __init__(self, cfg: Config):
+        super().__init__()
+        H, F, L, d = cfg.hidden, cfg.feat, cfg.layers, cfg.scan_dim
+        self.width, self.exact = cfg.width, cfg.bearing == "exact"
+        self.sigma = mlp(max(cfg.width, 1), H, F + 2, L)  # -> (features, bearing as a 2-vector)
+        self.self_in = nn.Linear(2 * F, d)
+        self.intr_in = nn.Linear(F + 2, d)
+        self.mate_in = nn.Linear(F + 2, d)
+        self.sweep = nn.Parameter(0.1 * torch.randn(2, d))  # which sweep: from clockwise, from counter-clockwise
+        self.gru = nn.GRU(d, d, num_layers=cfg.scan_layers, bias=False, batch_first=True)
+        self.nu = mlp(2 * F + 2 * d, H, 3, L)
+
+    def decode(self, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """sigma: message values (..., w) -> features (..., F), bearing unit vector (..., 2)."""
+        out = self.sigma(vals)
+        if self.exact:
+            ang = vals[..., 0] * (2 * math.pi)
+            u = torch.stack([torch.cos(ang), torch.sin(ang)], -1)
+        else:
+            u = out[..., -2:] / (out[..., -2:].norm(2, -1, True) + 1e-6)
+        return out[..., :-2], u
+
+    def forward(self, own: torch.Tensor, rho: torch.Tensor, a: torch.Tensor, intr: torch.Tensor,
+                intr_mask: torch.Tensor, vals: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+        """own (K, 2), rho (K, 2F), a = rho_a per intruder (K, M, F), intr (K, M, 2), intr_mask (K, M),
+        vals (K, J, w) message values, msg_mask (K, J) -> logits (K, 3)."""
+        K = own.shape[0]
+        ri = rotate_into(own, intr)  # (K, M, 2) the agent on +x
+        items = [self.intr_in(torch.cat([a, ri / ri.norm(2, -1, True).clamp_min(1e-6)], -1))]  # (K, M, d)
+        bear = [torch.atan2(ri[..., 1], ri[..., 0])]  # (K, M) bearing relative to the agent, (-pi, pi]
+        valid = [intr_mask]
+        if self.width > 0:
+            f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
+            ru = rotate_into(own, u)
+            items.append(self.mate_in(torch.cat([f, ru], -1)))
+            bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
+            valid.append(msg_mask)
+        x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
+        # Sweep 0 holds the items at bearing < 0 in increasing bearing; sweep 1 those at >= 0 in
+        # decreasing bearing; each ends with the agent itself. Key -10 puts the rest in front.
+        inh = torch.stack([ok & (b < 0), ok & (b >= 0)])  # (2, K, I)
+        key = torch.where(inh, torch.stack([b, -b]), torch.full_like(inh, -10.0, dtype=b.dtype))
+        key = torch.cat([key, key.new_ones(2, K, 1)], 2)  # the agent last: (2, K, I + 1)
+        seq = torch.cat([x, self.self_in(rho).unsqueeze(1)], 1)  # (K, I + 1, d)
+        on = torch.cat([inh, inh.new_ones(2, K, 1)], 2).to(x.dtype)  # (2, K, I + 1)
+        seq = (seq.unsqueeze(0) + self.sweep[:, None, None, :]) * on.unsqueeze(-1)  # (2, K, I + 1, d)
+        T = int(on.sum(2).max())  # the longest sweep: the front beyond it is all zero
+        order = torch.sort(key, 2)[1][:, :, -T:]  # (2, K, T)
+        seq = torch.gather(seq, 2, order.unsqueeze(-1).expand(-1, -1, -1, seq.shape[-1]))
+        h = self.gru(seq.reshape(2 * K, T, -1))[1][-1]  # (2K, d) the state on reaching the agent
+        return self.nu(torch.cat([rho, h[:K], h[K:]], -1))
+
+
 class TeamNet(nn.Module):
     def __init__(self, cfg: Config):
         super().__init__()
         if not 0 <= cfg.width <= 7:
             raise ValueError(f"width must be in 0..7, got {cfg.width}")
+        if cfg.arch not in ARCHS:
+            raise ValueError(f"arch must be one of {', '.join(ARCHS)}, got {cfg.arch!r}")
+        if cfg.bearing not in BEARINGS:
+            raise ValueError(f"bearing must be one of {', '.join(BEARINGS)}, got {cfg.bearing!r}")
+        if cfg.bearing == "exact" and (cfg.arch != "scan" or cfg.width < 1):
+            raise ValueError("bearing 'exact' needs arch 'scan' and width >= 1")
         self.cfg = cfg
         H, F, L = cfg.hidden, cfg.feat, cfg.layers
         self.rho_d = mlp(2, H, F, L)
@@ -83,46 +178,58 @@ class TeamNet(nn.Module):
         w = max(cfg.width, 1)  # width 0 keeps dummy modules so export code has one shape
         self.tau = mlp(2 * F, H, w, L)
         self.msg_bn = nn.BatchNorm1d(w) if cfg.msg_norm else nn.Identity()
-        self.sigma = mlp(w, H, F, L)
-        self.nu = mlp(3 * F, H, 3, L)
+        if cfg.arch == "scan":
+            self.scan = Scan(cfg)  # holds sigma and nu
+        else:
+            self.sigma = mlp(w, H, F, L)
+            self.nu = mlp(3 * F, H, 3, L)
 
-    def perceive(self, own, intr, intr_mask):
-        """rho: own (..., 2), intr (..., M, 2), intr_mask (..., M) -> (..., 2F)."""
+    def perceive(self, own, intr, intr_mask, per_intruder: bool = False):
+        """rho: own (..., 2), intr (..., M, 2), intr_mask (..., M) -> (..., 2F) [and rho_a (..., M, F)]."""
         feats = self.rho_a(intruder_features(own, intr, self.cfg.body_frame))  # (..., M, F)
-        seen = (feats * intr_mask.unsqueeze(-1).to(feats.dtype)).sum(-2)
-        return torch.cat([self.rho_d(own), seen], -1)
+        feats = feats * intr_mask.unsqueeze(-1).to(feats.dtype)
+        rho = torch.cat([self.rho_d(own), feats.sum(-2)], -1)
+        return (rho, feats) if per_intruder else rho
 
-    def encode(self, rho: torch.Tensor) -> torch.Tensor:
-        """tau + quantization: (..., 2F) -> message values on the 256-level grid (..., w)."""
+    def encode(self, rho: torch.Tensor, own: torch.Tensor | None = None) -> torch.Tensor:
+        """tau + quantization: (..., 2F) -> message values on the 256-level grid (..., w).
+        With bearing "exact", value 0 is the sender's own angle / 2 pi instead (needs `own`)."""
         z = self.tau(rho)
         if self.cfg.msg_norm:
             shape = z.shape
             z = self.msg_bn(z.reshape(-1, shape[-1])).reshape(shape)
-        return quantize(torch.sigmoid(z))[..., : self.cfg.width]
+        v = torch.sigmoid(z)
+        if self.cfg.bearing == "exact":
+            ang = (torch.atan2(own[..., 1], own[..., 0]) / (2 * math.pi)) % 1.0
+            v = torch.cat([ang.unsqueeze(-1), v[..., 1:]], -1)
+        return quantize(v)[..., : self.cfg.width]
 
-    def decide(self, rho, msgs, msg_mask):
-        """nu: rho (K, 2F), msgs (K, J, w) values, msg_mask (K, J) -> logits (K, 3)."""
-        if self.cfg.width == 0:
-            heard = rho.new_zeros(rho.shape[:-1] + (self.cfg.feat,))
-        else:
-            heard = (self.sigma(msgs) * msg_mask.unsqueeze(-1).to(rho.dtype)).sum(-2)
-        return self.nu(torch.cat([rho, heard], -1))
-
-    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout: float = 0.0):
-        """Team forward. own (B, N, 2), intr (B, N, M, 2), masks (B, N, M), (B, N) -> (B, N, 3)."""
+    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout: float = 0.0, aux: bool = False):
+        """Team forward. own (B, N, 2), intr (B, N, M, 2), masks (B, N, M), (B, N) -> logits (B, N, 3).
+        aux (scan): also return each sender's decoded-bearing error 1 - cos(decoded - true), (B, N)."""
         B, N = agent_mask.shape
-        rho = self.perceive(own, intr, intr_mask)  # (B, N, 2F)
-        msg = self.encode(rho)  # (B, N, w)
+        rho, a = self.perceive(own, intr, intr_mask, per_intruder=True)  # (B, N, 2F), (B, N, M, F)
+        msg = self.encode(rho, own)  # (B, N, w)
         eye = torch.eye(N, dtype=torch.bool, device=own.device).unsqueeze(0)
         recv = agent_mask.unsqueeze(1).expand(B, N, N)  # (B, receiver, sender)
         if comm_dropout > 0:
             recv = recv & (eye | (torch.rand(B, N, N, device=own.device) >= comm_dropout))
+        if self.cfg.arch == "scan":
+            K, M = B * N, intr.shape[-2]
+            team = msg.unsqueeze(1).expand(B, N, N, msg.shape[-1]).reshape(K, N, -1)  # (K, N_send, w)
+            logits = self.scan(own.reshape(K, 2), rho.reshape(K, -1), a.reshape(K, M, -1), intr.reshape(K, M, 2),
+                               intr_mask.reshape(K, M), team, recv.reshape(K, N)).reshape(B, N, 3)
+            if not aux:
+                return logits
+            err = (1 - (self.scan.decode(msg)[1] * own).sum(-1)) if self.cfg.width else own.new_zeros(B, N)
+            return logits, err
         if self.cfg.width == 0:
             heard = rho.new_zeros(B, N, self.cfg.feat)
         else:
             sig = self.sigma(msg)  # (B, N_send, F)
             heard = torch.einsum("brs,bsf->brf", recv.to(sig.dtype), sig)
-        return self.nu(torch.cat([rho, heard], -1))
+        logits = self.nu(torch.cat([rho, heard], -1))
+        return (logits, own.new_zeros(B, N)) if aux else logits
 
 
 def param_count(model: nn.Module) -> int:

@@ -23,12 +23,13 @@ from sim.game import initial_states
 from sim.rollout import play
 from trainer.data import Pool, label, random_states, size_weights, visited
 from trainer.evaluate import team_policy
-from trainer.export import Mu, Psi, export_model
-from trainer.model import Config, TeamNet, param_count
+from trainer.export import Psi, export_model, make_mu
+from trainer.model import ARCHS, BEARINGS, Config, TeamNet, param_count
 
 
 @dataclass
 class TrainConfig:
+    arch: str = "deepsets"
     fov: int = 360
     width: int = 1
     comm_dropout: float = 0.0
@@ -47,6 +48,10 @@ class TrainConfig:
     msg_norm: bool = False
     msg_l1: float = 0.0
     msg_l2: float = 0.0
+    scan_dim: int = 64
+    scan_layers: int = 1
+    bearing: str = "learned"
+    bearing_loss: float = 0.0  # scan: weight of 1 - cos(decoded - true sender bearing), training only
     n_max: int = 9  # largest team size in training (defenders and intruders)
     size_bias: float = 1.5  # sizes drawn ~ k**size_bias (half the mass), uniform otherwise
     ckpt_every: int = 500
@@ -54,14 +59,24 @@ class TrainConfig:
     probe_games: int = 60
 
     def model_config(self) -> Config:
-        return Config(width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers, feat=self.feat,
-                      body_frame=self.body_frame, msg_norm=self.msg_norm, comm_dropout=self.comm_dropout)
+        return Config(arch=self.arch, width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers,
+                      feat=self.feat, body_frame=self.body_frame, msg_norm=self.msg_norm,
+                      comm_dropout=self.comm_dropout, scan_dim=self.scan_dim, scan_layers=self.scan_layers,
+                      bearing=self.bearing)
 
 
 def check(cfg: TrainConfig) -> None:
     problems = []
     if cfg.fov not in (360, 180):
         problems.append(f"--fov must be 360 or 180, got {cfg.fov}")
+    if cfg.arch not in ARCHS:
+        problems.append(f"--arch must be one of {', '.join(ARCHS)}, got {cfg.arch!r}")
+    if cfg.bearing not in BEARINGS:
+        problems.append(f"--bearing must be one of {', '.join(BEARINGS)}, got {cfg.bearing!r}")
+    elif cfg.bearing == "exact" and (cfg.arch != "scan" or cfg.width < 1):
+        problems.append("--bearing exact needs --arch scan and --width >= 1")
+    if cfg.bearing_loss < 0 or (cfg.bearing_loss > 0 and cfg.arch != "scan"):
+        problems.append(f"--bearing-loss must be >= 0 and needs --arch scan, got {cfg.bearing_loss}")
     if not 0 <= cfg.width <= 7:
         problems.append(f"--width must be 0..7, got {cfg.width}")
     if not 0 <= cfg.comm_dropout < 1:
@@ -69,7 +84,7 @@ def check(cfg: TrainConfig) -> None:
     if cfg.batch < cfg.groups:
         problems.append(f"--batch must be >= --groups ({cfg.groups}), got {cfg.batch}")
     for name in ("dagger", "dagger_games", "iters", "batch", "groups", "hidden", "layers", "feat", "n_max",
-                 "ckpt_every"):
+                 "ckpt_every", "scan_dim", "scan_layers"):
         v = getattr(cfg, name)
         if v < (0 if name == "dagger" else 1):
             problems.append(f"--{name.replace('_', '-')} must be >= {0 if name == 'dagger' else 1}, got {v}")
@@ -82,7 +97,7 @@ def check(cfg: TrainConfig) -> None:
 def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
     """Play closed-loop games with the current policy and keep every 4th visited state."""
     net.eval()
-    policy = team_policy(Psi(net), Mu(net), drop=cfg.comm_dropout, seed=cfg.seed * 7919 + rnd)
+    policy = team_policy(Psi(net), make_mu(net), drop=cfg.comm_dropout, seed=cfg.seed * 7919 + rnd)
     added = 0
     for n in range(1, cfg.n_max + 1):
         games = max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max)))
@@ -103,7 +118,7 @@ def probe(net: TeamNet, cfg: TrainConfig) -> dict[int, float]:
     from trainer.evaluate import evaluate
 
     net.eval()
-    res = evaluate(team_policy(Psi(net), Mu(net)), cfg.fov, list(PROBE_SIZES), cfg.probe_games, PROBE_SEED)
+    res = evaluate(team_policy(Psi(net), make_mu(net)), cfg.fov, list(PROBE_SIZES), cfg.probe_games, PROBE_SEED)
     net.train()
     return {r["n"]: round(r["ratio"], 4) for r in res}
 
@@ -120,10 +135,10 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iters, eta_min=cfg.lr * 0.05)
     pool = Pool()
-    start, elapsed = 0, 0.0
+    start, elapsed, cpu = 0, 0.0, 0.0
     command = command or shlex.join(sys.argv)
     first_command = command  # a resumed run keeps the command that started it
-    ema_loss, ema_acc = None, None
+    ema_loss, ema_acc, ema_bear = None, None, None
     ckpt = out / "ckpt.pt"
     if resume and ckpt.exists():
         st = torch.load(ckpt, weights_only=False)
@@ -137,19 +152,21 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
         pool.load_state_dict(st["pool"])
         rng.bit_generator.state = st["rng"]
         torch.set_rng_state(st["torch_rng"])
-        start, elapsed = st["it"], st["elapsed"]
-        ema_loss, ema_acc = st.get("ema", (None, None))
+        start, elapsed, cpu = st["it"], st["elapsed"], st.get("cpu_s", 0.0)
+        ema_loss, ema_acc, ema_bear = (list(st.get("ema", ())) + [None] * 3)[:3]
         first_command = st.get("command", first_command)
     weights = size_weights(cfg.n_max, cfg.size_bias)
     dagger_at = {int(cfg.iters * (k + 1) / (cfg.dagger + 1)): k for k in range(cfg.dagger)}
     log = open(out / "log.jsonl", "a")
     t0 = time.perf_counter() - elapsed
+    c0 = time.process_time() - cpu  # CPU seconds of training: the budget is one core
 
     def save(it: int) -> None:
         torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
                     "pool": pool.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "it": it, "elapsed": time.perf_counter() - t0, "cfg": asdict(cfg), "command": first_command,
-                    "ema": (ema_loss, ema_acc)}, ckpt.with_suffix(".tmp"))
+                    "it": it, "elapsed": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                    "cfg": asdict(cfg), "command": first_command,
+                    "ema": (ema_loss, ema_acc, ema_bear)}, ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -167,7 +184,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 log.write(json.dumps({"it": it, "dagger_round": dagger_at[it], "added": added,
                                       "pool": len(pool)}) + "\n")
             # A step mixes `groups` sizes: one size per step makes the gradient swing between sizes.
-            logit_parts, label_parts, msgs = [], [], []
+            logit_parts, label_parts, msgs, bear = [], [], [], []
             for _ in range(cfg.groups):
                 if len(pool) and rng.random() < cfg.pool_frac:
                     states = pool.sample(rng, cfg.batch // cfg.groups,
@@ -176,7 +193,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                     N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
                     states = random_states(rng, cfg.batch // cfg.groups, N, M)
                 b = label(*states, cfg.fov)
-                lg = net(b.own, b.intr, b.intr_mask, b.agent_mask, cfg.comm_dropout)
+                lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, cfg.comm_dropout, aux=True)
+                bear.append(err[b.agent_mask])
                 logit_parts.append(lg[b.employed])
                 label_parts.append(b.label[b.employed])
                 if cfg.msg_l1 or cfg.msg_l2:
@@ -185,6 +203,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             if len(labels) == 0:
                 continue
             loss = F.cross_entropy(logits, labels)  # every employed defender weighs the same
+            if cfg.bearing_loss:  # teach the message to carry the sender's bearing, the scan's sort key
+                loss = loss + cfg.bearing_loss * torch.cat(bear).mean()
             if msgs:
                 msg = torch.cat(msgs)
                 loss = loss + cfg.msg_l1 * msg.abs().mean() + cfg.msg_l2 * (msg**2).mean()
@@ -195,10 +215,15 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             acc = (logits.argmax(-1) == labels).float().mean().item()
             ema_loss = loss.item() if ema_loss is None else 0.98 * ema_loss + 0.02 * loss.item()
             ema_acc = acc if ema_acc is None else 0.98 * ema_acc + 0.02 * acc
+            if cfg.arch == "scan" and cfg.width:
+                b_err = torch.cat(bear).mean().item()
+                ema_bear = b_err if ema_bear is None else 0.98 * ema_bear + 0.02 * b_err
             prog.update(task, advance=1, info=f"loss {ema_loss:.3f} acc {ema_acc:.3f}")
             if (it + 1) % 100 == 0:
-                log.write(json.dumps({"it": it + 1, "loss": ema_loss, "acc": ema_acc,
-                                      "wall_s": time.perf_counter() - t0}) + "\n")
+                rec = {"it": it + 1, "loss": ema_loss, "acc": ema_acc, "wall_s": time.perf_counter() - t0}
+                if ema_bear is not None:
+                    rec["bearing"] = ema_bear  # 1 - cos(decoded - true sender bearing), even when not trained
+                log.write(json.dumps(rec) + "\n")
                 log.flush()
             if cfg.probe_every and (it + 1) % cfg.probe_every == 0:
                 log.write(json.dumps({"it": it + 1, "wall_s": time.perf_counter() - t0,
@@ -217,7 +242,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     extra = {
         "training": {"command": first_command, "resumed_with": command if command != first_command else None,
                      "seed": cfg.seed, "iters": done, "iters_planned": cfg.iters,
-                     "wall_s": round(time.perf_counter() - t0, 1), "params": param_count(net),
+                     "wall_s": round(time.perf_counter() - t0, 1), "cpu_s": round(time.process_time() - c0, 1),
+                     "params": param_count(net),
                      "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
     }
     extra["evaluation"] = probe_history(out / "log.jsonl", cfg)

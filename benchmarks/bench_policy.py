@@ -1,0 +1,87 @@
+"""Cost of one agent's psi + mu call, TorchScript, one thread: each architecture in the same run.
+
+    python benchmarks/bench_policy.py [--models models/fov360-w1 models/fov360-w1-deepsets] [--n 15]
+    python benchmarks/bench_policy.py --fresh   # untrained networks at the default sizes of each arch
+
+One agent at n vs n: it sees n intruders (360 deg) and hears n messages, its own included. Rounds
+alternate between the candidates so a busy machine slows them alike; prints medians and each
+candidate's ratio to the first one, as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agentnet.model import load_model
+from sim.game import initial_states
+from sim.observe import observe
+
+
+def inputs(n: int, width: int, seed: int = 0):
+    s = initial_states(n, seed, np.arange(1))
+    o = observe(s.phi, s.d_alive, s.p, s.i_alive, 360)
+    own = torch.from_numpy(o.own[0, :1].astype(np.float32))  # (1, 2)
+    intr = torch.from_numpy(o.intr[0, :1].astype(np.float32))  # (1, M, 2)
+    seen = torch.from_numpy(o.intr_mask[0, :1])
+    msgs = torch.randint(0, 256, (1, n, width), dtype=torch.uint8)
+    return own, intr, seen, msgs, torch.ones(1, n, dtype=torch.bool)
+
+
+def call_us(m, args, calls: int) -> float:
+    own, intr, seen, msgs, mm = args
+    t = time.perf_counter()
+    with torch.no_grad():
+        for _ in range(calls):
+            m.psi(own, intr, seen)
+            m.mu(own, intr, seen, msgs, mm)
+    return (time.perf_counter() - t) / calls * 1e6
+
+
+def fresh_models(out: Path) -> list[Path]:
+    from trainer.export import export_model
+    from trainer.model import Config, TeamNet
+
+    paths = []
+    for name, cfg in (("deepsets", Config()), ("scan", Config(arch="scan"))):
+        paths.append(export_model(TeamNet(cfg), out / name))
+    return paths
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", nargs="+", type=Path, default=[Path("models/fov360-w1-deepsets"),
+                                                                Path("models/fov360-w1")])
+    ap.add_argument("--fresh", action="store_true", help="time untrained default networks instead")
+    ap.add_argument("--n", type=int, default=15)
+    ap.add_argument("--calls", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=7)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    tmp = tempfile.TemporaryDirectory()
+    paths = fresh_models(Path(tmp.name)) if a.fresh else a.models
+    models = [load_model(p) for p in paths]
+    args = [inputs(a.n, m.width) for m in models]
+    for m, x in zip(models, args, strict=True):
+        call_us(m, x, 20)  # warm-up: TorchScript optimizes on the first calls
+    times: list[list[float]] = [[] for _ in models]
+    for _ in range(a.rounds):
+        for i, (m, x) in enumerate(zip(models, args, strict=True)):
+            times[i].append(call_us(m, x, a.calls))
+    base = statistics.median(times[0])
+    print(json.dumps({"n": a.n, "threads": 1, "rounds": a.rounds, "calls_per_round": a.calls, "results": [
+        {"model": str(p), "arch": m.manifest.get("arch", "deepsets"),
+         "psi_mu_us_median": round(statistics.median(t), 1),
+         "min": round(min(t), 1), "max": round(max(t), 1), "ratio_to_first": round(statistics.median(t) / base, 2)}
+        for p, m, t in zip(paths, models, times, strict=True)]}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
