@@ -1,19 +1,21 @@
-"""One defender's daemon: `agentnet run --id I --model DIR` (DESIGN.md section 6).
+"""One defender as the runtime plays it (DESIGN.md section 6), without the process around it.
 
-Per tick: take obs/<id>, publish psi's w-byte message on msg/<id>, gather the step's messages of
-the teammates in play that liveliness says are alive until the comm deadline, run mu on what
-arrived (own message included) and publish the action on act/<id>.
+An Agent holds everything that makes a defender itself on the wire and in reports: its id, its
+inbound emulated links (agentnet.link, seeded per (sender, receiver)), the teammates it hears alive,
+the ctl snapshot it plays under, its message box, its counters and its end-of-game report. It opens
+no Zenoh session and calls no network: the Container (agentnet/container.py) that hosts it, alone or
+with others in one process, feeds it what arrives, runs psi and mu for all its agents in batches, and
+publishes what the agent queues in `outbox` on the agent's own keys.
 
-Threads. Teammates' messages arrive through a zenoh channel drained by a thread of its own; the
-observation, ctl and liveliness callbacks run on zenoh's thread (indirect=False). Both decode, run
-the link emulation and file what arrived under one lock, and wake the main thread only when there
-is work: an observation to take, the last awaited message in, an earlier timer. The main thread
-runs psi and mu (under the lock, which is never held across a put) and publishes. So a step costs
-about two main-thread wake-ups, not one per message.
+Per tick: take obs/<id>, queue psi's w-byte message for msg/<id>, gather the step's messages of the
+teammates in play that liveliness says are alive until the comm deadline, then mu on what arrived
+(own message included) gives the action for act/<id>.
 
-Emulated links (agentnet.link) act where a message arrives. In lockstep, a message the link drops
-(or delays past the deadline) ends the wait for it at once: the outcome is what a real loss gives at
-the deadline, without sitting the deadline out.
+Emulated links act where a message arrives. In lockstep, a message the link drops (or delays past
+the deadline) ends the wait for it at once: the outcome is what a real loss gives at the deadline,
+without sitting the deadline out.
+
+Every method runs under the container's lock.
 """
 
 from __future__ import annotations
@@ -21,26 +23,17 @@ from __future__ import annotations
 import heapq
 import itertools
 import logging
-import os
-import signal
-import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-import zenoh
 
 from agentnet import wire
 from agentnet.link import Inbound, LinkSpec, check_rules
-from agentnet.model import Model
-from agentnet.zconf import ZenohOptions, effective_mode, open_session
 
 log = logging.getLogger("agentnet.agent")
-BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
-POLL_S = 0.5  # the main loop wakes at least this often (signals, parent check)
 
 
 @dataclass
@@ -53,33 +46,25 @@ class Protocol:
 
 
 class Agent:
-    def __init__(self, agent_id: int, model: Model, team: str = "default", zopts: ZenohOptions | None = None,
-                 link: LinkSpec | None = None, seed: int = 0, parent_pid: int | None = None):
+    def __init__(self, agent_id: int, width: int, link: LinkSpec | None = None, seed: int = 0,
+                 facts: dict | None = None, unsubscribe_out: bool = False):
         if not 0 <= agent_id < wire.MAX_AGENTS:
             raise ValueError(f"agent id must be in 0..{wire.MAX_AGENTS - 1}, got {agent_id}")
         self.id = agent_id
-        self.model = model
-        self.width = model.width
-        self.keys = wire.Keys(team)
-        self.zopts = zopts or ZenohOptions()
+        self.width = width
+        self.facts = dict(facts or {})  # model facts and the hosting process, sent with every status
         self.cli_link = (link or LinkSpec()).validate("--link")
-        self.parent_pid = parent_pid
-        self.lock = threading.Lock()  # guards the state below; never held across a zenoh call
-        self.wake = threading.Event()
-        self.sleep_until = 0.0
-        self.stop = False
         self.proto = Protocol()
         self.inbound = Inbound(agent_id, seed, self.cli_link)
         self.live: set[int] = set()  # teammates whose liveliness token is up
         self.state_seq = -1
         self.run_id = None
         self.totals: Counter = Counter()  # every drop, for the exit summary
-        self.outbox: list[tuple[str, bytes]] = []  # ("msg" | "act", payload), published by the main thread
-        self.msgs = None  # the msg/* subscriber, while this defender is in play
-        self.subscribed = False
+        self.outbox: list[tuple[str, bytes]] = []  # ("msg" | "act", payload), published by the container
+        self.shutdown = False  # the simulator said so
         # Through a router, a re-declared subscriber is in place before the simulator sees the game-start
         # acknowledgement that follows it; between peers it would race the teammates' first messages.
-        self.unsubscribe_out = effective_mode(self.zopts) == "client"
+        self.unsubscribe_out = unsubscribe_out
         self._new_run()
 
     def _new_run(self) -> None:
@@ -94,165 +79,47 @@ class Agent:
         self.order = itertools.count()  # n: ties in the heap go in arrival order
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
         self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
-        self.next_obs: wire.Obs | None = None  # an observation for the main thread to take
-        self.want_msgs = True  # a consumed defender unsubscribes from msg/* until the next game
-        self.start_ack: int | None = None  # a game start to acknowledge (once subscribed)
+        self.next_obs: wire.Obs | None = None  # an observation for the container to take
+        self.want_msgs = True  # a consumed defender stops hearing msg/* until the next game
+        self.start_ack: int | None = None  # a game start to acknowledge (once the container listens)
         self._idle()
 
     def _idle(self) -> None:
         self.tick = -1
-        self.obs = None  # (own, intr, seen) of the tick being played, until its action is out
+        self.obs: tuple[np.ndarray, np.ndarray] | None = None  # (own, intr) of the tick being played
         self.expected: set[int] = set()  # teammates whose message this tick counts
         self.waiting: set[int] = set()  # ... of which nothing has arrived or been lost yet
         self.deadline = 0.0
         self.own_msg = b""
 
-    # Zenoh side -----------------------------------------------------------------------------------------
-
-    def _event(self, fn, *args) -> None:
-        with self.lock:
-            fn(*args)
-            self._wake_if_due()
-
-    def _on_obs(self, s: zenoh.Sample) -> None:
-        self._event(self._obs, s.payload.to_bytes())
-
-    def _subscribe_msgs(self, z: zenoh.Session):
-        """Teammates' messages come through a zenoh channel, drained by a thread of their own: zenoh's network
-        thread never waits for the GIL, and one wake-up takes every message that has arrived."""
-        sub = z.declare_subscriber(self.keys.msg("*"), zenoh.handlers.FifoChannel(1024),
-                                   allowed_origin=zenoh.Locality.REMOTE)
-        threading.Thread(target=self._pump, args=(sub.handler,), daemon=True, name="msgs").start()
-        return sub
-
-    def _pump(self, handler) -> None:
-        try:
-            while True:
-                batch = [handler.recv()]
-                while (s := handler.try_recv()) is not None:
-                    batch.append(s)
-                now = time.monotonic()
-                with self.lock:
-                    for s in batch:
-                        self._msg(str(s.key_expr), s.payload.to_bytes(), now)
-                    self._wake_if_due()
-        except zenoh.ZError:  # undeclared: the channel is closed
-            pass
-
-    def _wake_if_due(self) -> None:
-        if (self.next_obs is not None or self.outbox or self.stop or (self.obs is not None and not self.waiting)
-                or self.start_ack is not None or self.want_msgs != self.subscribed
-                or self._next_timer() < self.sleep_until):
-            self.wake.set()
-
-    def _on_ctl(self, s: zenoh.Sample) -> None:
-        self._event(self._ctl, s.payload.to_bytes())
-
-    def _on_alive(self, s: zenoh.Sample) -> None:
-        self._event(self._alive, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
-
-    def _signal(self, signum, frame) -> None:
-        # Only a flag: the handler runs on the main thread, which may be inside wake.wait() holding the event's
-        # lock, so wake.set() here can deadlock. The loop wakes at least every POLL_S and sees it.
-        self.stop = True
-
-    # The daemon ------------------------------------------------------------------------------------------
-
-    def run(self) -> int:
-        torch.set_num_threads(1)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._signal)
-        k = self.keys
-        t0 = time.monotonic()
-        with open_session(self.zopts) as z:
-            cb = zenoh.handlers.Callback
-            self.z = z
-            self.msgs = self._subscribe_msgs(z)
-            self.subscribed = True
-            subs = [
-                z.declare_subscriber(k.obs(self.id), cb(self._on_obs, indirect=False)),
-                z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
-                z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True),
-            ]
-            # Messages are not express, so the router may batch them; actions are (the simulator waits on them).
-            pubs = {"msg": z.declare_publisher(k.msg(self.id), congestion_control=BLOCK),
-                    "act": z.declare_publisher(k.act(self.id), express=True, congestion_control=BLOCK)}
-            token = z.liveliness().declare_token(k.alive(self.id))
-            log.info("agent %d up in %.2fs: team %s, model %s (width %d, fov %d), zid %s", self.id,
-                     time.monotonic() - t0, k.team, self.model.path, self.width, self.model.fov, z.zid())
-            with self.lock:
-                self._status()
-            try:
-                with torch.inference_mode():
-                    self._loop(pubs)
-            finally:
-                token.undeclare()
-                for s in subs + ([self.msgs] if self.msgs is not None else []):
-                    s.undeclare()
-        self._summary()
-        return 0
-
-    def _loop(self, pubs: dict) -> None:
-        next_poll = time.monotonic() + POLL_S
-        while not self.stop:
-            with self.lock:
-                now = time.monotonic()
-                self._timers(now)
-                if self.next_obs is not None:
-                    o, self.next_obs = self.next_obs, None
-                    self._take_obs(o)
-                self._maybe_act()
-                out, self.outbox = self.outbox, []
-                want, ack, self.start_ack = self.want_msgs, self.start_ack, None
-                self.sleep_until = min(next_poll, self._next_timer())
-                self.wake.clear()
-            for kind, payload in out:
-                pubs[kind].put(payload)
-            if want != (self.msgs is not None):
-                self._resubscribe(want)
-            if ack is not None:  # after the subscription: the router has it before the simulator sees this
-                with self.lock:
-                    payload = wire.pack_act(self.last_tick, None, self.peers_mask(), {"run": self.run_id, "game": ack})
-                pubs["act"].put(payload)
-            if not out:
-                self.wake.wait(max(self.sleep_until - time.monotonic(), 0.0))
-            if time.monotonic() >= next_poll:
-                next_poll = time.monotonic() + POLL_S
-                if self.parent_pid is not None and os.getppid() != self.parent_pid:
-                    log.warning("agent %d: parent %d is gone, exiting", self.id, self.parent_pid)
-                    self.stop = True
-
-    def _resubscribe(self, want: bool) -> None:
-        """A consumed defender stops hearing msg/* until the next game: fewer deliveries on a busy host."""
-        if want:
-            self.msgs = self._subscribe_msgs(self.z)
-        else:
-            self.msgs.undeclare()
-            self.msgs = None
-        with self.lock:
-            self.subscribed = want
-
-    def _drop(self, reason: str, what: str) -> None:
+    def drop(self, reason: str, what: str) -> None:
         self.drops[reason] += 1
         self.totals[reason] += 1
         if log.isEnabledFor(logging.DEBUG):
             log.debug("agent %d drops %s: %s", self.id, what, reason)
 
-    # Liveliness and ctl (callbacks, under the lock) -------------------------------------------------------
+    def due(self) -> bool:
+        """Work for the container's main thread, apart from observations and timers."""
+        return bool(self.outbox or self.shutdown or (self.obs is not None and not self.waiting)
+                    or self.start_ack is not None)
+
+    # Liveliness and ctl ------------------------------------------------------------------------------
 
     def peers_mask(self) -> int:
         return wire.mask(self.live)
 
-    def _status(self, info: bool = True) -> None:
-        extra = {"model": str(self.model.path), "width": self.width, "fov": self.model.fov, "pid": os.getpid(),
-                 "run": self.run_id} if info else None
+    def status(self, info: bool = True) -> None:
+        extra = {**self.facts, "run": self.run_id} if info else None
         self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(), extra)))
 
-    def _alive(self, key: str, up: bool) -> None:
+    def start_ack_payload(self, game: int) -> bytes:
+        return wire.pack_act(self.last_tick, None, self.peers_mask(), {"run": self.run_id, "game": game})
+
+    def alive(self, key: str, up: bool) -> None:
         try:
             i = wire.parse_id(key)
         except wire.WireError:
-            self._drop("unknown_id", f"liveliness {key}")
+            self.drop("unknown_id", f"liveliness {key}")
             return
         if i == self.id or (i in self.live) == up:
             return
@@ -263,14 +130,10 @@ class Agent:
             self.expected.discard(i)
             self.waiting.discard(i)
         log.info("agent %d: teammate %d %s", self.id, i, "joined" if up else "left")
-        self._status(info=False)
+        self.status(info=False)
 
-    def _ctl(self, payload: bytes) -> None:
-        try:
-            m = wire.unpack_ctl(payload)
-        except wire.WireError as e:
-            self._drop(e.reason, "ctl")
-            return
+    def ctl(self, m: dict) -> None:
+        """A decoded ctl message (wire.unpack_ctl)."""
         kind = m["type"]
         if kind == "state":
             self._state(m)
@@ -285,7 +148,7 @@ class Agent:
             self._report(m.get("game"))
         elif kind == "shutdown":
             log.info("agent %d: simulator shutdown", self.id)
-            self.stop = True
+            self.shutdown = True
 
     def _state(self, m: dict) -> None:
         """A full ctl snapshot from the simulator: protocol, links, run id."""
@@ -302,7 +165,7 @@ class Agent:
             if not isinstance(seed, int):
                 raise ValueError("link_seed")
         except (ValueError, TypeError) as e:
-            self._drop("malformed", f"ctl state ({e})")
+            self.drop("malformed", f"ctl state ({e})")
             return
         if m.get("run") != self.run_id:
             self.run_id = m.get("run")
@@ -313,7 +176,7 @@ class Agent:
         self.state_seq = m["seq"]
         self.proto = proto
         log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
-        self._status()
+        self.status()
         if self.held_obs is not None and self.held_obs[1].ctl_seq <= self.state_seq:
             self.next_obs, self.held_obs = self.held_obs[1], None
 
@@ -325,7 +188,9 @@ class Agent:
                 "link_dropped": st["dropped"], "link_expected_drops": st["expected_drops"],
                 "link_duplicated": st["duplicated"],
                 "links": st["per_sender"], "drops": dict(self.drops)}
-        if self.cpu0 is not None:
+        if "process" in self.facts:
+            info["process"] = self.facts["process"]
+        if self.cpu0 is not None:  # the hosting process's CPU time: agents in one process share it
             info["cpu_s"] = time.process_time() - self.cpu0
         if self.tick_times:
             t = np.asarray(self.tick_times) * 1000
@@ -333,63 +198,67 @@ class Agent:
             info["compute_ms_p99"] = float(np.percentile(t, 99))
         self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(), info)))
 
-    # Observations -----------------------------------------------------------------------------------------
+    # Observations -----------------------------------------------------------------------------------
 
-    def _obs(self, payload: bytes) -> None:
-        """Callback: check and hand over an observation (the main thread takes it)."""
+    def observe(self, payload: bytes) -> None:
+        """Check and hand over an observation (the container takes it)."""
         try:
             o = wire.unpack_obs(payload)
         except wire.WireError as e:
-            self._drop(e.reason, "obs")
+            self.drop(e.reason, "obs")
             return
         newest = max(self.last_tick, self.next_obs.tick if self.next_obs is not None else -1)
         if o.tick <= newest:
-            self._drop("stale", f"obs tick {o.tick}")
+            self.drop("stale", f"obs tick {o.tick}")
             return
         if o.ctl_seq > self.state_seq:
             if self.held_obs is not None:
-                self._drop("ctl_missing", f"obs tick {self.held_obs[1].tick}")
+                self.drop("ctl_missing", f"obs tick {self.held_obs[1].tick}")
             self.held_obs = (time.monotonic() + CTL_WAIT_S, o)
             return
         if self.next_obs is not None:
-            self._drop("overtaken", f"obs tick {self.next_obs.tick}")
+            self.drop("overtaken", f"obs tick {self.next_obs.tick}")
         self.next_obs = o
 
-    def _take_obs(self, o: wire.Obs) -> None:
-        """Main thread: start tick o.tick, run psi, queue the message."""
-        t0 = time.perf_counter()
+    def has_tick(self, tick: int) -> bool:
+        """An observation of `tick` (or later) arrived: taken, to be taken, or held for its ctl snapshot."""
+        return (self.last_tick >= tick or (self.next_obs is not None and self.next_obs.tick >= tick)
+                or (self.held_obs is not None and self.held_obs[1].tick >= tick))
+
+    def take_obs(self, o: wire.Obs, now: float) -> bool:
+        """Start tick o.tick. True when this defender plays it (then psi runs on self.obs, if width > 0)."""
         if o.game == self.game and o.tick != self.last_tick + 1:  # an observation lost (should never happen)
-            self._drop("obs_gap", f"obs tick {o.tick} after {self.last_tick}")
+            self.drop("obs_gap", f"obs tick {o.tick} after {self.last_tick}")
         if self.obs is not None:  # realtime: a newer tick overtook the one still waiting
-            self._drop("overtaken", f"own tick {self.tick}")
+            self.drop("overtaken", f"own tick {self.tick}")
         self.game, self.last_tick = o.game, o.tick
         if self.cpu0 is None:
             self.cpu0 = time.process_time()
         self._idle()
         if not o.alive:
-            return
-        own = torch.frombuffer(bytearray(o.own), dtype=torch.float32).view(1, 2)
-        n = len(o.intr) // 8
-        intr = torch.frombuffer(bytearray(o.intr), dtype=torch.float32).view(1, n, 2) if n else torch.zeros(1, 0, 2)
-        if not (torch.isfinite(own).all() and torch.isfinite(intr).all()):
-            self._drop("malformed", f"obs tick {o.tick}: not finite")
-            return
-        seen = torch.ones(1, n, dtype=torch.bool)
-        now = time.monotonic()
-        self.tick, self.obs, self.deadline = o.tick, (own, intr, seen), now + self.proto.comm_deadline_s
+            return False
+        own = np.frombuffer(o.own, dtype="<f4").astype(np.float32)
+        intr = np.frombuffer(o.intr, dtype="<f4").astype(np.float32).reshape(-1, 2)
+        if not (np.isfinite(own).all() and np.isfinite(intr).all()):
+            self.drop("malformed", f"obs tick {o.tick}: not finite")
+            return False
+        self.tick, self.obs, self.deadline = o.tick, (own, intr), now + self.proto.comm_deadline_s
         self._prune(o.tick)
         if self.width:
             self.expected = set(wire.ids(o.roster & self.peers_mask())) - {self.id}
             lost = self.lost.get(o.tick, ())
             self.waiting = {s for s in self.expected if s not in lost and o.tick not in self.box.get(s, ())}
-            self.own_msg = self.model.psi(own, intr, seen).numpy().tobytes()
-            payload = wire.pack_msg(o.tick, self.own_msg)
-            self.outbox.append(("msg", payload))
-            self.sent += 1
-            self.sent_bytes += len(payload)
-            if self.proto.mode == "lockstep":
-                self._late_pending(now)
-        self.tick_times.append(time.perf_counter() - t0)
+        return True
+
+    def said(self, message: bytes, now: float) -> None:
+        """psi's message for the tick being played: queue it for msg/<id>."""
+        self.own_msg = message
+        payload = wire.pack_msg(self.tick, message)
+        self.outbox.append(("msg", payload))
+        self.sent += 1
+        self.sent_bytes += len(payload)
+        if self.proto.mode == "lockstep":
+            self._late_pending(now)
 
     def _prune(self, tick: int) -> None:
         oldest = tick - self.proto.max_age
@@ -399,24 +268,19 @@ class Agent:
         for t in [t for t in self.lost if t < tick]:
             del self.lost[t]
 
-    # Messages (callbacks, under the lock) ------------------------------------------------------------------
+    # Messages ---------------------------------------------------------------------------------------
 
-    def _msg(self, key: str, payload: bytes, arrived: float) -> None:
-        try:
-            s = wire.parse_id(key)
-            tick, m = wire.unpack_msg(payload, self.width)
-        except wire.WireError as e:
-            self._drop(e.reason, f"msg on {key}")
-            return
+    def offer(self, s: int, tick: int, m: bytes, arrived: float) -> None:
+        """Teammate s's (decoded) message of `tick` reaches this defender: through its link from s."""
         if s == self.id:
-            self._drop("own_id", f"msg on {key} from another session")
+            self.drop("own_id", f"msg from {s} from another session")
             return
         if tick < self.last_tick - self.proto.max_age or tick > self.last_tick + 1000:
-            self._drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
+            self.drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
             return
         copies = self.inbound.link(s).offer(tick)
         if not copies:
-            self._drop("link_drop", f"msg from {s} tick {tick}")
+            self.drop("link_drop", f"msg from {s} tick {tick}")
             self._lose(s, tick)
             return
         for d in copies:
@@ -435,14 +299,14 @@ class Agent:
     def _deliver(self, s: int, tick: int, m: bytes) -> None:
         box = self.box.setdefault(s, {})
         if tick in box:
-            self._drop("duplicate", f"msg from {s} tick {tick}")
+            self.drop("duplicate", f"msg from {s} tick {tick}")
             return
         if self.proto.max_age:
             if tick < self.last_tick - self.proto.max_age:
-                self._drop("too_old", f"msg from {s} tick {tick}")
+                self.drop("too_old", f"msg from {s} tick {tick}")
                 return
         elif tick < self.last_tick or (tick == self.last_tick and self.obs is None):  # acted on that tick already
-            self._drop("stale", f"msg from {s} tick {tick}")
+            self.drop("stale", f"msg from {s} tick {tick}")
             return
         box[tick] = m
         if tick == self.tick:
@@ -454,7 +318,7 @@ class Agent:
         for item in self.pending:
             due, _, s, tick, _m = item
             if tick == self.tick and due > self.deadline:
-                self._drop("late", f"msg from {s} tick {tick} (due {1000 * (due - now):.1f} ms from now)")
+                self.drop("late", f"msg from {s} tick {tick} (due {1000 * (due - now):.1f} ms from now)")
                 self._lose(s, tick)
             else:
                 keep.append(item)
@@ -462,7 +326,7 @@ class Agent:
             self.pending = keep
             heapq.heapify(self.pending)
 
-    def _next_timer(self) -> float:
+    def next_timer(self) -> float:
         t = self.pending[0][0] if self.pending else float("inf")
         if self.obs is not None and self.waiting:
             t = min(t, self.deadline)
@@ -470,17 +334,21 @@ class Agent:
             t = min(t, self.held_obs[0])
         return t
 
-    def _timers(self, now: float) -> None:
+    def timers(self, now: float) -> None:
         while self.pending and self.pending[0][0] <= now:
             _, _, s, tick, m = heapq.heappop(self.pending)
             self._deliver(s, tick, m)
         if self.held_obs is not None and self.held_obs[0] <= now:
             o, self.held_obs = self.held_obs[1], None
-            self._drop("ctl_missing", f"ctl {o.ctl_seq} for obs tick {o.tick}; using the last one")
+            self.drop("ctl_missing", f"ctl {o.ctl_seq} for obs tick {o.tick}; using the last one")
             if self.next_obs is None:
                 self.next_obs = o
 
-    # Acting (main thread) ----------------------------------------------------------------------------------
+    # Acting -----------------------------------------------------------------------------------------
+
+    def ready(self, now: float) -> bool:
+        """Every awaited message is in (or lost), or the comm deadline passed: mu can run."""
+        return self.obs is not None and (not self.waiting or now >= self.deadline)
 
     def _heard(self, s: int) -> bytes | None:
         box = self.box.get(s)
@@ -494,33 +362,28 @@ class Agent:
                 return box[t]
         return None
 
-    def _maybe_act(self) -> None:
-        if self.obs is None or (self.waiting and time.monotonic() < self.deadline):
-            return
-        t0 = time.perf_counter()
-        own, intr, seen = self.obs
-        heard = []  # in id order, the agent's own message at its place, as the team network sums them
+    def heard(self) -> list[bytes]:
+        """The messages mu reads this tick: in id order, the agent's own at its place, as the team network
+        sums them."""
+        out = []
         lost = self.lost.get(self.tick, ())
         for s in sorted(self.expected | {self.id}):
             m = self.own_msg if s == self.id else self._heard(s)
             if m is not None:
-                heard.append(m)
+                out.append(m)
             elif s not in lost:
-                self._drop("missed", f"msg from {s} tick {self.tick}: deadline")
-        self.delivered += len(heard) - 1
-        if self.width:
-            msgs = torch.frombuffer(bytearray(b"".join(heard)), dtype=torch.uint8).view(1, len(heard), self.width)
-        else:
-            msgs = torch.zeros(1, 1, 0, dtype=torch.uint8)
-        mmask = torch.ones(1, msgs.shape[1], dtype=torch.bool)
-        action = int(self.model.mu(own, intr, seen, msgs, mmask)[0])
+                self.drop("missed", f"msg from {s} tick {self.tick}: deadline")
+        self.delivered += len(out) - 1
+        return out
+
+    def act(self, action: int) -> None:
+        """mu's action for the tick being played: queue it for act/<id>."""
         self.outbox.append(("act", wire.pack_act(self.tick, action, self.peers_mask())))
         self.acted += 1
-        self.tick_times[-1] += time.perf_counter() - t0
         self.obs = None
         self.waiting = set()
 
-    def _summary(self) -> None:
+    def summary(self) -> None:
         st = self.inbound.stats()
         log.info("agent %d exits: %d ticks acted, %d msgs sent, %d heard; link offered %d dropped %d; drops %s",
                  self.id, self.acted, self.sent, self.delivered, st["offered"], st["dropped"],

@@ -88,7 +88,8 @@ def _write_json(path: Path | None, res: dict) -> None:
 
 @app.command()
 def run(
-    id: Annotated[int, typer.Option("--id", help="this defender's id, 0..N-1")],
+    id: Annotated[str, typer.Option("--id", help="the defender's id, 0..N-1; or several hosted in this process: "
+                                    "a range 0-4 or a list 0,2,5")],
     model: Annotated[Path, typer.Option("--model", help="exported model folder (psi.pt, mu.pt, manifest.json)")],
     team: Annotated[str, typer.Option("--team", help="team name: keys live under agentnet/<team>/")] = "default",
     drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
@@ -101,23 +102,29 @@ def run(
 ) -> None:
     """One defender's daemon: observation in, message out, teammates' messages in, action out.
 
+    With several ids (--id 0-4) one process hosts them all, each the same agent on the wire as in a
+    process of its own, with psi and mu batched over them (docs/runtime.md, "Containers").
     Runs until SIGINT/SIGTERM or the simulator's shutdown. The --drop/--latency-ms/... options set
-    this agent's inbound links; a simulator's ctl snapshot can override them per link.
+    each agent's inbound links; a simulator's ctl snapshot can override them per link.
     """
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
     link = _link(drop, loss, burst, latency_ms, jitter_ms, duplicate, reorder, reorder_ms)
-    from agentnet.wire import check_team
+    from agentnet.wire import check_team, parse_ids
 
     try:
         check_team(team)
     except ValueError as e:
         _fail(str(e))
+    try:
+        ids = parse_ids(id)
+    except ValueError as e:
+        _fail(f"--id: {e}")
     # torch.set_num_threads(1) covers only the thread that calls it: any other thread that ran torch would get
     # OpenMP's default team (all cores), spinning between ops. Measured: +60% CPU per psi/mu call off the main
     # thread without this. Set before torch loads.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from agentnet.agent import Agent
+    from agentnet.container import Container
     from agentnet.model import ModelError, load_model
 
     try:
@@ -125,7 +132,7 @@ def run(
     except ModelError as e:
         _fail(str(e))
     try:
-        code = Agent(id, m, team, zopts, link, seed, parent_pid).run()
+        code = Container(ids, m, team, zopts, link, seed, parent_pid).run()
     except ValueError as e:
         _fail(str(e))
     # The session is closed and the summary logged: skip the interpreter's slow teardown (torch), during

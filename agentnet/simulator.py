@@ -300,7 +300,12 @@ class SimService:
             pg["expert"] = int(e)
         out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
         out["fault_wait_s"] = round(fault_s, 3)
-        agents_cpu = sum(float(r.get("cpu_s", 0.0)) for r in self.reports.values())
+        # cpu_s is the hosting process's: count each process once (agents in one container share it)
+        per_proc: dict[str, float] = {}
+        for i, r in self.reports.items():
+            p = str(r.get("process", f"agent {i}"))
+            per_proc[p] = max(per_proc.get(p, 0.0), float(r.get("cpu_s", 0.0)))
+        agents_cpu = sum(per_proc.values())
         # CPU time per step of the simulator process and of all agents: other load on the machine moves it far
         # less than steps/s
         out["cpu_ms_per_step"] = {"simulator": 1000 * cpu_s / max(steps_total, 1),
@@ -442,7 +447,17 @@ class SimService:
             "faults": self.faults,
             "events": self.events,
             "agents": {str(i): reps[i] for i in sorted(reps)},
+            "processes": _processes(self.info, reps),
         }
+
+
+def _processes(info: dict[int, dict], reports: dict[int, dict]) -> dict[str, list[int]]:
+    """Which process hosts which agents, as they said in their statuses and reports (latest wins)."""
+    where = {i: str(r["process"]) for d in (info, reports) for i, r in d.items() if "process" in r}
+    out: dict[str, list[int]] = {}
+    for i in sorted(where):
+        out.setdefault(where[i], []).append(i)
+    return out
 
 
 def _stack(games: list[list[tuple]]) -> dict:

@@ -97,6 +97,29 @@ def parse_id(key: str) -> int:
     return i
 
 
+_IDS = re.compile(r"(\d{1,3})(?:-(\d{1,3}))?")
+
+
+def parse_ids(spec: str) -> list[int]:
+    """An id list as `agentnet run --id` takes it: '3', a range '0-4', a list '0,2,5', or a mix '0-2,7'.
+    Returns the distinct ids, sorted; ValueError with the reason otherwise."""
+    out: list[int] = []
+    for part in str(spec).split(","):
+        m = _IDS.fullmatch(part.strip())
+        if m is None:
+            raise ValueError(f"{spec!r} is not an id, a range A-B or a list I,J,... (e.g. 3, 0-4, 0,2,5)")
+        a = int(m[1])
+        b = int(m[2]) if m[2] is not None else a
+        if a > b:
+            raise ValueError(f"{spec!r}: the range {part.strip()} runs backwards")
+        if b >= MAX_AGENTS:
+            raise ValueError(f"{spec!r}: agent ids must be in 0..{MAX_AGENTS - 1}")
+        out += range(a, b + 1)
+    if len(set(out)) != len(out):
+        raise ValueError(f"{spec!r} names an id twice")
+    return sorted(out)
+
+
 def _unpack(payload: bytes, limit: int):
     if len(payload) > limit:
         raise WireError("oversized", f"{len(payload)} bytes > {limit}")
