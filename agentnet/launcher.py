@@ -1,14 +1,19 @@
-"""`agentnet launch`: the simulator and N agent processes for one scenario, faults on schedule.
+"""`agentnet launch`: the simulator and the agent processes of one scenario, faults on schedule.
 
 Topology: the launcher starts a zenoh router (`agentnet router`, its own process) on a free
 tcp/127.0.0.1 port; the simulator (a session in this process) and every agent connect to it as
 clients. Nothing depends on scouting, each agent sends a message once (the router fans it out, in
 Rust), and a monitor that connects to a --listen endpoint of the router sees the whole team. The
 user's --connect endpoints and zenoh config file go to the router, so it can bridge to other
-machines (docs/RUNTIME.md).
+machines (docs/runtime.md).
+
+An agent process hosts one defender by default, or a group of them (the scenario's `processes` or
+`agents_per_process`: `agentnet run --id 0,1,2`). Process faults act on the whole process: a kill
+takes down every agent it hosts at once, as a crash would, and a restart brings them all back.
 
 Processes are started with subprocess (fork + exec, never a fork of this process after zenoh
-opened), each in its own process group, logging to <logs>/agent-<id>.log and router.log. Whatever
+opened), each in its own process group, logging to <logs>/agent-<id>.log (process-<k>.log when it
+hosts several agents) and router.log. Whatever
 happens (end, error, Ctrl-C, SIGTERM), every group gets SIGTERM, then SIGKILL, before `launch`
 returns; agents and the router also exit by themselves if the launcher disappears.
 """
@@ -32,7 +37,7 @@ from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session, wait_l
 log = logging.getLogger("agentnet.launch")
 ROUTER_START_S = 20.0
 # One zenoh receive thread per process (zenoh's default is two): on 2 shared cores, fewer threads
-# contending for the GIL measured less CPU per step with 15 agents (docs/RUNTIME.md). Set for the
+# contending for the GIL measured less CPU per step with 15 agents (docs/performance.md). Set for the
 # children, and for this process if its zenoh runtime has not started yet; ZENOH_RUNTIME wins if set.
 ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
@@ -42,11 +47,13 @@ class Interrupted(Exception):
 
 
 class AgentProcs:
-    """The processes of one launch: the agents and the router."""
+    """The processes of one launch: the agent processes (each hosting the agents of one group) and the router."""
 
-    def __init__(self, model: Path, team: str, zopts: ZenohOptions, logs: Path, log_level: str = "info"):
+    def __init__(self, model: Path, team: str, zopts: ZenohOptions, logs: Path, log_level: str = "info",
+                 groups: list[list[int]] | None = None):
         self.model, self.team, self.zopts, self.logs, self.log_level = model, team, zopts, logs, log_level
-        self.procs: dict[int, subprocess.Popen] = {}
+        self.groups = groups or []  # process k hosts the agents groups[k]
+        self.procs: dict[int, subprocess.Popen] = {}  # process index -> its process
         self.dead: list[subprocess.Popen] = []
         self.router: subprocess.Popen | None = None
         self.router_cpu_s: float | None = None
@@ -56,29 +63,36 @@ class AgentProcs:
             self.router = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                            start_new_session=True)
 
-    def start(self, i: int) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", str(i), "--model", str(self.model),
-               "--team", self.team, "--parent-pid", str(os.getpid()), "--log-level", self.log_level,
+    def start(self, k: int) -> subprocess.Popen:
+        ids = self.groups[k]
+        cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", ",".join(map(str, ids)), "--model",
+               str(self.model), "--team", self.team, "--parent-pid", str(os.getpid()), "--log-level", self.log_level,
                *self.zopts.to_args()]
-        out = open(self.logs / f"agent-{i}.log", "ab")
+        out = open(self.logs / (f"agent-{ids[0]}.log" if len(ids) == 1 else f"process-{k}.log"), "ab")
         try:
             p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                  start_new_session=True)
         finally:
             out.close()
-        self.procs[i] = p
+        self.procs[k] = p
         return p
 
-    def kill(self, i: int) -> None:
-        """kill -9 the agent's whole process group, and reap it."""
-        p = self.procs.pop(i)
+    def kill(self, k: int) -> None:
+        """kill -9 the process group of process k (every agent it hosts), and reap it."""
+        p = self.procs.pop(k)
         _signal_group(p, signal.SIGKILL)
         p.wait()
         self.dead.append(p)
 
+    def rss_mb(self) -> dict[str, float]:
+        """Resident memory now (MB): the agent processes together, the router, and this process."""
+        return {"agents": sum(rss_mb(p.pid) or 0.0 for p in self.procs.values()),
+                "router": (rss_mb(self.router.pid) or 0.0) if self.router is not None else 0.0,
+                "launcher": rss_mb(os.getpid()) or 0.0}
+
     def close(self, own_exit: float = 0.0, grace: float = 3.0) -> dict[int, int | None]:
         """Stop everything: let the agents exit by themselves for `own_exit` seconds (after a ctl
-        shutdown), then SIGTERM to each group, then SIGKILL after `grace` seconds. Exit codes."""
+        shutdown), then SIGTERM to each group, then SIGKILL after `grace` seconds. Exit codes per agent."""
         end = time.monotonic() + own_exit
         for p in self.procs.values():
             try:
@@ -97,7 +111,7 @@ class AgentProcs:
         for p in list(self.procs.values()) + self.dead:
             _signal_group(p, signal.SIGKILL)  # also reaps any grandchild left in the group
             p.wait()
-        codes = {i: p.returncode for i, p in self.procs.items()}
+        codes = {i: p.returncode for k, p in sorted(self.procs.items()) for i in self.groups[k]}
         self.procs.clear()
         if self.router is not None:  # last: the agents and the simulator talk through it
             self.router_cpu_s = cpu_seconds(self.router.pid)
@@ -110,6 +124,17 @@ class AgentProcs:
             self.router.wait()
             self.router = None
         return codes
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident set size of a live process in MB (Linux /proc), or None."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -144,14 +169,16 @@ class _Faults:
 
     def apply(self, svc, f: Fault) -> None:
         rec = f.to_dict()
+        if f.process is not None:
+            rec["agents"] = self.sc.processes[f.process]
         log.info("fault at game %d step %d: %s", f.game, f.step, rec)
         if f.kind == "kill":
-            self.procs.kill(f.agent)
+            self.procs.kill(f.process)
         elif f.kind in ("restart", "add"):
             t0 = time.monotonic()
-            self.procs.start(f.agent)
+            self.procs.start(f.process)
             if f.wait:
-                rec["ready"] = svc.wait_ready({f.agent}, self.sc.start_timeout_s)
+                rec["ready"] = svc.wait_ready(set(self.sc.processes[f.process]), self.sc.start_timeout_s)
                 rec["wait_s"] = round(time.monotonic() - t0, 3)
         elif f.kind in ("partition", "heal"):
             self.partition = partition_rules(f.groups) if f.kind == "partition" else []
@@ -184,7 +211,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                   *[a for e in zopts.connect for a in ("--connect", e)],
                   *(["--zenoh-config", zopts.config_file] if zopts.config_file else [])]
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # this process's zenoh, if not started yet, and children
-    procs = AgentProcs(sc.model, team, client, logs, log_level)
+    procs = AgentProcs(sc.model, team, client, logs, log_level, sc.processes)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -197,6 +224,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
             signal.signal(s, stop)
     t0 = time.monotonic()
     runs = []
+    rss: dict[str, float] = {}  # the largest resident memory seen at a game's end, per kind of process
     finished = False
     try:
         procs.start_router(router_cmd)
@@ -206,8 +234,10 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         if on_start is not None:
             on_start(team, logs)
         with open_session(client) as z:
-            for i in sc.agents:
-                procs.start(i)
+            started = set(sc.agents)
+            for k, grp in enumerate(sc.processes):
+                if grp[0] in started:  # a process starts whole (scenario.parse checks it)
+                    procs.start(k)
             points = sc.points()
             for j, (fld, value, link) in enumerate(points):
                 deadlines = {k: getattr(sc, k) for k in ("comm_deadline_ms", "act_deadline_ms")
@@ -217,7 +247,12 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                                 max_age=sc.max_age, max_steps=sc.max_steps, link=link.to_dict(), links=sc.links,
                                 expect=sc.agents, record=record, shutdown=j == len(points) - 1,
                                 run_id=f"{team}-{j}")
-                prog = None if progress is None else (lambda d, g, j=j: progress(j, len(points), d, g))
+                def prog(d: int, g: int, j: int = j) -> None:  # after each game, before any shutdown
+                    for key, mb in procs.rss_mb().items():
+                        rss[key] = max(rss.get(key, 0.0), mb)
+                    if progress is not None:
+                        progress(j, len(points), d, g)
+
                 res = SimService(z, cfg, on_step=faults, progress=prog).run()
                 if fld is not None:
                     res["sweep_point"] = {fld: value}
@@ -236,4 +271,5 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     report["wall_s"] = round(time.monotonic() - t0, 2)
     report["agent_exit_codes"] = {str(i): c for i, c in codes.items()}
     report["router_cpu_s"] = procs.router_cpu_s  # the whole launch, start-up included
+    report["rss_mb"] = {k: round(v, 1) for k, v in rss.items()}
     return report

@@ -1,4 +1,4 @@
-"""Scenario files (TOML): what `agentnet launch` runs. The schema is in docs/RUNTIME.md.
+"""Scenario files (TOML): what `agentnet launch` runs. The schema is in docs/runtime.md.
 
 `load(path)` reads and checks a file; every bad value raises ScenarioError naming the field, before
 anything starts. Paths in a scenario (model) are taken relative to the working directory, then to
@@ -28,14 +28,15 @@ class Fault:
     kind: str
     game: int = 0
     step: int = 0
-    agent: int | None = None  # kill, restart, add
+    agent: int | None = None  # kill, restart, add: the process that hosts this agent ...
+    process: int | None = None  # ... or this process (an index into Scenario.processes); resolved at parse
     groups: list[list[int]] | None = None  # partition
     link: dict | None = None  # link: new default link settings (fields of [link])
     wait: bool = True  # restart/add: pause the game until the agent is up (lockstep reproducibility)
 
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "game": self.game, "step": self.step}
-        for k in ("agent", "groups", "link"):
+        for k in ("agent", "process", "groups", "link"):
             if getattr(self, k) is not None:
                 d[k] = getattr(self, k)
         if self.kind in ("restart", "add"):
@@ -54,6 +55,7 @@ class Scenario:
     fov: int | None = None  # default: the model's
     team: str | None = None  # default: <name>-<pid>, unique per launch
     agents: list[int] = field(default_factory=list)  # started at launch (default 0..n-1)
+    processes: list[list[int]] = field(default_factory=list)  # the agent ids each process hosts, every id once
     mode: str = "lockstep"
     rate_hz: float = 100.0
     comm_deadline_ms: float | None = None  # None: the simulator's default
@@ -78,6 +80,7 @@ class Scenario:
     def to_dict(self) -> dict:
         return {"name": self.name, "source": self.source, "model": str(self.model), "n": self.n, "games": self.games,
                 "seed": self.seed, "first_index": self.first_index, "fov": self.fov, "agents": self.agents,
+                "processes": self.processes,
                 "mode": self.mode, "rate_hz": self.rate_hz, "comm_deadline_ms": self.comm_deadline_ms,
                 "act_deadline_ms": self.act_deadline_ms, "max_age": self.max_age, "max_steps": self.max_steps,
                 "link": self.link.to_dict(), "links": self.links, "faults": [f.to_dict() for f in self.faults],
@@ -85,10 +88,13 @@ class Scenario:
 
 
 TOP = {"name": str, "description": str, "model": str, "n": int, "games": int, "seed": int, "first_index": int,
-       "fov": int, "team": str, "agents": (int, list), "mode": str, "rate_hz": (int, float),
+       "fov": int, "team": str, "agents": (int, list), "agents_per_process": int, "processes": list, "mode": str,
+       "rate_hz": (int, float),
        "comm_deadline_ms": (int, float), "act_deadline_ms": (int, float), "max_age": int,
        "start_timeout_s": (int, float), "max_steps": int, "link": dict, "links": list, "faults": list, "sweep": dict}
-FAULT_KEYS = {"kind": str, "game": int, "step": int, "agent": int, "groups": list, "link": dict, "wait": bool}
+FAULT_KEYS = {"kind": str, "game": int, "step": int, "agent": int, "process": int, "groups": list, "link": dict,
+              "wait": bool}
+PROCESS_FAULTS = ("kill", "restart", "add")
 
 
 def _type(where: str, v, t) -> None:
@@ -167,9 +173,10 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
             for k in ("from", "to"):
                 if any(i >= n for i in r.get(k, [])):
                     err(f"links[{j}].{k} holds ids outside 0..{n - 1}")
+        processes = _processes(data, n, agents, err)
         games = data.get("games", 1)
-        faults = [_fault(f, j, n, games, err) for j, f in enumerate(data.get("faults", []))]
-        _check_order(faults, set(agents), err)
+        faults = [_fault(f, j, n, games, processes, err) for j, f in enumerate(data.get("faults", []))]
+        _check_order(faults, processes, agents, err)
         sweep_field, sweep_values = None, []
         if "sweep" in data:
             sw = data["sweep"]
@@ -194,7 +201,7 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
     return Scenario(
         name=data.get("name", Path(where).stem), model=_resolve_model(data["model"], base), n=n, games=games,
         seed=data.get("seed", 0), first_index=data.get("first_index", 0), fov=data.get("fov"),
-        team=data.get("team"), agents=agents, mode=data.get("mode", "lockstep"),
+        team=data.get("team"), agents=agents, processes=processes, mode=data.get("mode", "lockstep"),
         rate_hz=float(data.get("rate_hz", 100.0)), comm_deadline_ms=data.get("comm_deadline_ms"),
         act_deadline_ms=data.get("act_deadline_ms"), max_age=data.get("max_age", 0),
         start_timeout_s=float(data.get("start_timeout_s", 60.0)), max_steps=data.get("max_steps", 1000), link=link,
@@ -203,7 +210,7 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
     )
 
 
-def _fault(f, j: int, n: int, games: int, err) -> Fault:
+def _fault(f, j: int, n: int, games: int, processes: list[list[int]], err) -> Fault:
     w = f"faults[{j}]"
     if not isinstance(f, dict):
         err(f"{w} must be a table")
@@ -221,14 +228,24 @@ def _fault(f, j: int, n: int, games: int, err) -> Fault:
         err(f"{w}.game must be in 0..games-1 = {games - 1}, got {f.get('game')}")
     if f.get("step", 0) < 0:
         err(f"{w}.step must be >= 0, got {f.get('step')}")
-    need = {"kill": "agent", "restart": "agent", "add": "agent", "partition": "groups", "link": "link"}.get(kind)
+    need = {"partition": "groups", "link": "link"}.get(kind)
+    if kind in PROCESS_FAULTS:
+        named = [k for k in ("agent", "process") if k in f]
+        if len(named) != 1:
+            err(f"{w}: a {kind} fault needs 'agent' or 'process' (one of them)")
+        need = named[0]
     if need and need not in f:
         err(f"{w}: a {kind} fault needs '{need}'")
-    extra = [k for k in ("agent", "groups", "link") if k in f and k != need]
+    extra = [k for k in ("agent", "process", "groups", "link") if k in f and k != need]
     if extra:
         err(f"{w}: a {kind} fault takes no {', '.join(repr(k) for k in extra)}")
     if "agent" in f and not 0 <= f["agent"] < n:
         err(f"{w}.agent must be in 0..{n - 1}, got {f['agent']}")
+    if "process" in f and not 0 <= f["process"] < len(processes):
+        err(f"{w}.process must be in 0..{len(processes) - 1} (an index into processes), got {f['process']}")
+    proc = f.get("process")
+    if "agent" in f:
+        proc = next(k for k, grp in enumerate(processes) if f["agent"] in grp)
     if "groups" in f:
         g = f["groups"]
         flat = [i for grp in g if isinstance(grp, list) for i in grp]
@@ -241,29 +258,63 @@ def _fault(f, j: int, n: int, games: int, err) -> Fault:
             LinkSpec.from_dict(f["link"], f"{w}.link")
         except ValueError as e:
             err(str(e))
-    return Fault(kind, f.get("game", 0), f.get("step", 0), f.get("agent"), f.get("groups"), f.get("link"),
+    return Fault(kind, f.get("game", 0), f.get("step", 0), f.get("agent"), proc, f.get("groups"), f.get("link"),
                  f.get("wait", True))
 
 
-def _check_order(faults: list[Fault], started: set[int], err) -> None:
-    """Process faults must make sense in time order: kill a running agent, restart a killed one,
-    add one never started."""
-    running, ever = set(started), set(started)
+def _processes(data: dict, n: int, agents: list[int], err) -> list[list[int]]:
+    """The agent ids each process hosts. `processes = [[0, 1, 2], [3, 4]]` lists them; `agents_per_process = k`
+    puts the agents started at launch k to a process, in id order. Either way every other id (never started,
+    or added later) runs in a process of its own, and a process is started, killed, restarted or added whole."""
+    if "processes" in data and "agents_per_process" in data:
+        err("give processes or agents_per_process, not both")
+    started = sorted(agents)
+    if "processes" in data:
+        groups = data["processes"]
+        flat = [i for g in groups if isinstance(g, list) for i in g]
+        if not all(isinstance(g, list) and g for g in groups) \
+                or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in flat) \
+                or len(set(flat)) != len(flat):
+            err(f"processes must be disjoint, non-empty lists of agent ids in 0..{n - 1}, got {groups}")
+        on = set(started)
+        for k, g in enumerate(groups):
+            if 0 < len(on & set(g)) < len(g):
+                err(f"processes[{k}] = {g} mixes agents started at launch with agents that are not "
+                    f"(agents = {started}): a process starts whole")
+        groups = [sorted(g) for g in groups]
+    else:
+        k = data.get("agents_per_process", 1)
+        if k < 1:
+            err(f"agents_per_process must be >= 1, got {k}")
+        groups = [started[i:i + k] for i in range(0, len(started), k)]
+    listed = {i for g in groups for i in g}
+    return groups + [[i] for i in range(n) if i not in listed]
+
+
+def _check_order(faults: list[Fault], processes: list[list[int]], started: list[int], err) -> None:
+    """Process faults must make sense in time order: kill a running process, restart a killed one, add one
+    never started."""
+    running = {k for k, g in enumerate(processes) if g[0] in started}
+    ever = set(running)
     for j, f in sorted(enumerate(faults), key=lambda jf: (jf[1].game, jf[1].step, jf[0])):
-        w = f"faults[{j}] ({f.kind} agent {f.agent} at game {f.game} step {f.step})"
+        if f.kind not in PROCESS_FAULTS:
+            continue
+        k = f.process
+        who = f"agent {f.agent}" if f.agent is not None else f"process {k}"
+        w = f"faults[{j}] ({f.kind} {who} at game {f.game} step {f.step})"
         if f.kind == "kill":
-            if f.agent not in running:
-                err(f"{w}: that agent is not running then")
-            running.discard(f.agent)
+            if k not in running:
+                err(f"{w}: that process is not running then")
+            running.discard(k)
         elif f.kind == "restart":
-            if f.agent not in ever or f.agent in running:
-                err(f"{w}: only a killed agent can be restarted (use 'add' for a new one)")
-            running.add(f.agent)
+            if k not in ever or k in running:
+                err(f"{w}: only a killed process can be restarted (use 'add' for a new one)")
+            running.add(k)
         elif f.kind == "add":
-            if f.agent in ever:
-                err(f"{w}: that agent was already started (use 'restart' after a kill)")
-            running.add(f.agent)
-            ever.add(f.agent)
+            if k in ever:
+                err(f"{w}: that process was already started (use 'restart' after a kill)")
+            running.add(k)
+            ever.add(k)
 
 
 def load(path: str | Path, model: str | None = None) -> Scenario:
