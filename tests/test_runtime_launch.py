@@ -128,14 +128,16 @@ def _injector(team: str, endpoint: str, seen: dict, stop: threading.Event) -> No
         sub.undeclare()
 
 
-def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team):
+@pytest.mark.parametrize("processes", [None, [[0, 1, 2]]], ids=["3x1", "1x3"])
+def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team, processes):
     ep = free_tcp_endpoint()
     seen: dict = {}
     stop = threading.Event()
     th = threading.Thread(target=_injector, args=(team, ep, seen, stop), daemon=True)
     th.start()
+    grouping = {"processes": processes} if processes else {}
     try:
-        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=4), monitor=[ep])
+        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=4, **grouping), monitor=[ep])
     finally:
         stop.set()
         th.join(10)
