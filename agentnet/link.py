@@ -136,7 +136,7 @@ class Link:
     def _lost(self, tick: int) -> bool:
         s = self.spec
         if s.loss == "independent":
-            return self._u(tick, 0) < s.drop
+            return s.drop > 0.0 and self._u(tick, 0) < s.drop  # a clean link needs no draw (u < 0 never holds)
         if s.drop >= 1.0 or s.drop <= 0.0:
             self.bad, self.state_tick = s.drop >= 1.0, max(self.state_tick, tick)
             return self.bad
