@@ -23,8 +23,12 @@ One core, about 5 minutes per 4,000 steps for the first three (pairs: about 10).
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import shlex
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -124,6 +128,7 @@ def main() -> None:
     ap.add_argument("--scan-dim", type=int, default=64)
     ap.add_argument("--scan-layers", type=int, default=1)
     ap.add_argument("--bearing-loss", type=float, default=1.0, help="weight of the bearing loss (variant scan)")
+    ap.add_argument("--json", type=Path, help="also write the agreement curve here")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -137,7 +142,7 @@ def main() -> None:
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=5e-5)
     weights = size_weights(9, 1.5)
-    t0 = time.time()
+    t0, curve = time.time(), []
     print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, scan {args.scan_layers}x{args.scan_dim} "
           f"(if scan), seed {args.seed}; agreement on {EVAL_SEED}", flush=True)
     for it in range(args.steps):
@@ -172,6 +177,11 @@ def main() -> None:
         sched.step()
         if (it + 1) % 500 == 0:
             acc = agreement(net)
+            curve.append({"step": it + 1, "cpu_s": round(time.process_time(), 1),
+                          "agreement": dict(zip((3, 6, 9), (round(a, 4) for a in acc), strict=True))})
+            if args.json:
+                args.json.write_text(json.dumps({"variant": args.variant, "command": shlex.join(sys.argv),
+                                                 "eval_seed": EVAL_SEED, "curve": curve}, indent=1) + "\n")
             print(f"{args.variant} step {it + 1} {time.time() - t0:.0f}s agreement n=3/6/9 "
                   + " ".join(f"{a:.3f}" for a in acc), flush=True)
 

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The scan steps of the ablation, as per-step agreement with the expert on held-out random placements
+# (scripts/fit_ceiling.py: 360 deg, teams of 1..9, random states only, seed 5; agreement on seed 999),
+# 1,000 steps each. Resumable: finished variants are skipped. Two at a time.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/eval_lib.sh
+fit() { [ -f "results/fit_$1.json" ] || .venv/bin/python scripts/fit_ceiling.py "$1" --steps 1000 \
+  --json "results/fit_$1.json" > "results/fit_$1.txt"; }
+for v in learned scan-exact scan-unshaped scan; do
+  slot; fit $v &
+done
+wait

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Train the shipped scan models (one core each, all three at once). Resumable: rerun after an interruption
+# and each run picks up from its checkpoint; finished runs are skipped. Copy runs/<name>/{psi.pt,mu.pt,
+# manifest.json,log.jsonl} into models/<name> to ship them.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/eval_lib.sh
+recipe="--arch scan --bearing-loss 1.0 --iters 5000 --dagger 3 --seed 1 --probe-every 2500 --no-progress"
+one() {  # name, extra flags
+  [ -f "runs/$1/manifest.json" ] || $T train $recipe $2 --out "runs/$1" > "runs/$1.out" 2>&1
+}
+mkdir -p runs
+one fov360-w1 "--fov 360 --width 1" &
+one fov180-w2 "--fov 180 --width 2" &
+one fov360-w1-drop30 "--fov 360 --width 1 --comm-dropout 0.3" &
+wait
