@@ -30,8 +30,9 @@ def summary(res: dict) -> str:
     if res.get("drops"):
         lines.append("drops: " + ", ".join(f"{k} {v}" for k, v in res["drops"].items()))
     for f in res.get("faults", []):
+        alone = "agent" in f and f.get("agents") == [f["agent"]]  # a process of its own: the agent says it all
         what = ", ".join(f"{k} {v}" for k, v in f.items() if k not in ("kind", "game", "step") and
-                         not k.startswith("applied"))
+                         not k.startswith("applied") and not (alone and k in ("process", "agents")))
         lines.append(f"fault: {f['kind']} at game {f['game']} step {f['step']}" + (f" ({what})" if what else ""))
     seen = [e for e in res.get("events", []) if e.get("event") in ("join", "leave") and e.get("game", -1) >= 0]
     if seen:
