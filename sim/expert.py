@@ -7,7 +7,8 @@ where C exceeds any possible total margin, so cardinality always wins.
 
 The assignment is a Hungarian algorithm (shortest augmenting paths, Jonker-Volgenant
 potentials) run in lock step over a batch of states: every numpy call handles all
-states at once, so there is no per-state Python loop.
+states at once, so there is no per-state Python loop. A big batch is solved CHUNK
+states at a time, with C taken from the whole batch, so chunking never changes a label.
 """
 
 from __future__ import annotations
@@ -16,25 +17,38 @@ import numpy as np
 
 from sim.oneonone import EPS, chase, heading, pair_values
 
+CHUNK = 2048  # states per lock-step batch: bigger batches fall out of cache, smaller ones pay numpy's per-call cost
+
 
 def _hungarian(cost: np.ndarray) -> np.ndarray:
-    """Min-cost perfect assignment of square matrices. cost (B, K, K) -> col of each row (B, K)."""
+    """Min-cost perfect assignment of square matrices. cost (B, K, K) -> col of each row (B, K).
+
+    The expert's cost has many exactly tied optima (swapping two defenders that run the same way
+    round leaves the total margin unchanged), so floating-point rounding picks the labels. Every
+    state therefore goes through the same arithmetic as a plain e-maxx Hungarian, in the same order;
+    what is fast here is only how numpy is driven: masks are applied by arithmetic (numpy's masked
+    `where` mispredicts a branch per element on random masks), a state's searches are grouped by
+    rank (its first free row, its second, ...) so each pass is dense, and the per-state search
+    arrays are packed so dropping finished states is two gathers.
+    """
     B, K, _ = cost.shape
     if K == 0:
         return np.zeros((B, 0), dtype=np.intp)
     K1 = K + 1
     a = np.zeros((B, K1, K1))
     a[:, 1:, 1:] = cost  # 1-based rows/cols; column 0 is the virtual start
+    arows = a.reshape(B * K1, K1)
     u = np.zeros((B, K1))  # row potentials
     v = np.zeros((B, K1))  # column potentials
     p = np.zeros((B, K1), dtype=np.intp)  # p[:, j] = row matched to column j (0: none)
-    way = np.zeros((B, K1), dtype=np.intp)  # predecessor column on the shortest path
-    j_end = np.zeros(B, dtype=np.intp)  # the free column each search ends at
     # Column reduction (Jonker-Volgenant init): v_j = min_i c_ij keeps every reduced cost >= 0,
     # and each column's argmin row, if still free, is matched at reduced cost 0. Potentials
     # stay feasible and tight, so the result is still an optimum; only rows left free need
-    # a shortest-path search (in the expert's cost most rows are matched here).
-    v[:, 1:] = cost.min(1)
+    # a shortest-path search. (A loop of minimums: numpy reduces a short middle axis slowly.)
+    vmin = cost[:, 0].copy()
+    for i in range(1, K):
+        np.minimum(vmin, cost[:, i], out=vmin)
+    v[:, 1:] = vmin
     arg = cost.argmin(1) + 1  # (B, K): 1-based row of each column's minimum
     bi = np.arange(B)
     taken = np.zeros((B, K1), dtype=bool)  # rows matched so far
@@ -43,55 +57,17 @@ def _hungarian(cost: np.ndarray) -> np.ndarray:
         ok = ~taken[bi, r]
         p[ok, j] = r[ok]
         taken[bi[ok], r[ok]] = True
-    for i in range(1, K1):
-        # Dijkstra from row i, on the states where row i is free and whose search still
-        # runs. That set shrinks fast, so it is compacted as states finish (gathers beat
-        # masked no-ops).
-        ids = np.flatnonzero(~taken[:, i])
-        if ids.size == 0:
-            continue
-        p[ids, 0] = i
-        wu, wv, wp, wway = u[ids], v[ids], p[ids], way[ids]
-        j0 = np.zeros(len(ids), dtype=np.intp)
-        minv = np.full((len(ids), K1), np.inf)
-        used = np.zeros((len(ids), K1), dtype=bool)  # columns in the tree
-        rused = np.zeros((len(ids), K1), dtype=bool)  # rows in the tree
-        start = ids
-        while True:
-            bi = np.arange(len(ids))
-            used[bi, j0] = True
-            i0 = wp[bi, j0]
-            rused[bi, i0] = True
-            cur = a[ids, i0] - wu[bi, i0][:, None] - wv  # reduced costs from row i0
-            better = (cur < minv) & ~used
-            minv = np.where(better, cur, minv)
-            wway = np.where(better, j0[:, None], wway)
-            masked = np.where(used, np.inf, minv)
-            j0 = masked.argmin(1)
-            delta = masked[bi, j0][:, None]
-            wu = wu + np.where(rused, delta, 0.0)
-            wv = wv - np.where(used, delta, 0.0)
-            minv = minv - np.where(used, 0.0, delta)
-            done = wp[bi, j0] == 0  # reached a free column
-            if done.any():
-                d = ids[done]
-                u[d], v[d], way[d], j_end[d] = wu[done], wv[done], wway[done], j0[done]
-                if done.all():
-                    break
-                k = ~done
-                ids, j0, minv, used, rused = ids[k], j0[k], minv[k], used[k], rused[k]
-                wu, wv, wp, wway = wu[k], wv[k], wp[k], wway[k]
-        # Augment along the alternating path back to column 0.
-        sb = np.arange(len(start))
-        j0 = j_end[start]
-        sp, sway = p[start], way[start]
-        aug = np.ones(len(start), dtype=bool)
-        while aug.any():
-            j1 = sway[sb, j0]
-            sp[sb, j0] = np.where(aug, sp[sb, j1], sp[sb, j0])
-            j0 = np.where(aug, j1, j0)
-            aug &= j0 != 0
-        p[start] = sp
+    # Each state searches from its free rows in row order; pass s runs every state's s-th one.
+    st, row = np.nonzero(~taken[:, 1:])  # sorted by state, then row
+    nfree = np.bincount(st, minlength=B)
+    rank = np.arange(len(st)) - (np.cumsum(nfree) - nfree)[st]
+    by_rank = np.argsort(rank, kind="stable")
+    bounds = np.searchsorted(rank[by_rank], np.arange(int(nfree.max(initial=0)) + 1))
+    for s in range(len(bounds) - 1):
+        sel = by_rank[bounds[s]:bounds[s + 1]]
+        start = st[sel]
+        p[start, 0] = row[sel] + 1
+        _search(arows, u, v, p, start, K1)
     # Invert p over the real columns only: p[:, 0] still holds the last searched row, and a
     # duplicate index in a fancy assignment leaves the winning write unspecified.
     col_of_row = np.zeros((B, K1), dtype=np.intp)
@@ -99,9 +75,92 @@ def _hungarian(cost: np.ndarray) -> np.ndarray:
     return col_of_row[:, 1:] - 1
 
 
+def _search(arows: np.ndarray, u: np.ndarray, v: np.ndarray, p: np.ndarray, start: np.ndarray, K1: int) -> None:
+    """Dijkstra from row p[b, 0] of each state b in `start`, then augment; updates u, v, p in place."""
+    n = len(start)
+    # Per-state planes, each contiguous (numpy is several times slower on strided views), stacked
+    # so that dropping finished states is one take per stack. Floats: the potential of the row each
+    # tree column brought in (column 0: the start row; a row joins the tree once, with the column
+    # it is matched to), column potentials, 1 for the columns in the tree (else 0), minv, and inf
+    # for the columns in the tree (else 0). Small ints: p and way (the predecessor column).
+    F = np.zeros((5, n, K1))
+    F[1], F[3] = v[start], np.inf
+    small = np.int8 if K1 < 128 else np.intp
+    I = np.zeros((2, n, K1), dtype=small)
+    I[0] = p[start]
+    finished: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # (states, F[:3], way, j_end)
+    ids = start
+    j0 = np.zeros(n, dtype=np.intp)
+    uflat = u.reshape(-1)
+    base = np.arange(n) * K1
+    while True:
+        plane = n * K1
+        q = base + j0  # this column's slot in a plane
+        flat = F.reshape(-1)
+        flat[q + 2 * plane] = 1.0
+        flat[q + 3 * plane] = np.inf  # minv
+        flat[q + 4 * plane] = np.inf
+        i0 = I.reshape(-1)[q].astype(np.intp)
+        rows = ids * K1 + i0
+        u0 = uflat[rows]  # row i0 joins the tree with its potential as it stands
+        flat[q] = u0
+        uc, wv, used, minv, used_inf = F
+        cur = np.take(arows, rows, axis=0)  # reduced costs from row i0, (a - u) - v, as a plain Hungarian
+        cur -= u0[:, None]
+        cur -= wv
+        cur += used_inf  # columns in the tree never improve
+        better = cur < minv
+        np.minimum(minv, cur, out=minv)
+        wway = I[1]
+        wway += (j0.astype(small)[:, None] - wway) * better
+        j0 = minv.argmin(1)
+        q = base + j0
+        delta = flat[q + 3 * plane][:, None]
+        step = delta * used  # delta on the tree, 0 elsewhere
+        uc += step
+        wv -= step
+        minv -= delta  # in-tree columns stay inf
+        done = I.reshape(-1)[q] == 0  # reached a free column
+        if done.any():
+            fin = np.flatnonzero(done)
+            finished.append((ids[fin], np.take(F[:3], fin, axis=1), np.take(I[1], fin, axis=0), j0[fin]))
+            if len(fin) == n:
+                break
+            keep = np.flatnonzero(~done)
+            F, I = np.take(F, keep, axis=1), np.take(I, keep, axis=1)
+            ids, j0 = ids[keep], j0[keep]
+            n = len(ids)
+            base = np.arange(n) * K1
+    st = np.concatenate([f[0] for f in finished])
+    uc, wv, used = np.concatenate([f[1] for f in finished], axis=1)
+    way = np.concatenate([f[2] for f in finished])
+    j = np.concatenate([f[3] for f in finished])
+    # New potentials: the tree's rows (each column's row as matched before this search) and columns.
+    k, c = np.nonzero(used)
+    u[st[k], p[st[k], c]] = uc[k, c]
+    v[st] = wv
+    # Augment along the alternating path back to column 0.
+    sp = p[st]
+    act = np.arange(len(st))
+    while act.size:
+        j1 = way[act, j[act]].astype(np.intp)
+        sp[act, j[act]] = sp[act, j1]
+        j[act] = j1
+        act = act[j1 != 0]
+    p[st] = sp
+
+
 def _margins(defender_angles, intruder_xy, defender_mask, intruder_mask, eps):
-    """Pairwise values and the win graph, both (..., N, M)."""
-    V = pair_values(defender_angles, intruder_xy)
+    """Pairwise values and the win graph, both (..., N, M), computed CHUNK states at a time (the
+    (B, N, M) temporaries of a big batch would not stay in cache)."""
+    phi, p = np.asarray(defender_angles), np.asarray(intruder_xy)
+    lead, N, M = phi.shape[:-1], phi.shape[-1], p.shape[-2]
+    B = int(np.prod(lead))
+    phi_f, p_f = phi.reshape(B, N), p.reshape(B, M, 2)
+    V = np.empty((B, N, M), dtype=np.result_type(phi, p, np.float16))  # the dtype pair_values would give
+    for s in range(0, B, CHUNK):
+        pair_values(phi_f[s:s + CHUNK], p_f[s:s + CHUNK], out=V[s:s + CHUNK])
+    V = V.reshape(lead + (N, M))
     win = (V < eps) & defender_mask[..., :, None] & intruder_mask[..., None, :]
     return V, win
 
@@ -137,21 +196,32 @@ def _check(defender_angles, intruder_xy, defender_mask, intruder_mask):
 
 
 def _assign(V, win, eps) -> np.ndarray:
-    """Core matching on precomputed values. V, win (..., N, M) -> (..., N) intruder or -1."""
+    """Core matching on precomputed values. V, win (..., N, M) -> (..., N) intruder or -1.
+
+    Solved CHUNK states at a time. `big` comes from the whole batch, as one unchunked solve would
+    take it: it enters the rounding that breaks exact ties, so chunking must not change it.
+    """
     lead, (N, M) = V.shape[:-2], V.shape[-2:]
     if N == 0 or M == 0:
         return np.full(lead + (N,), -1, dtype=np.int64)
     K = max(N, M)
     Vf = V.reshape(-1, N, M)
     wf = win.reshape(-1, N, M)
-    margin = np.where(wf, eps - Vf, 0.0)
+    B = Vf.shape[0]
+    margin = np.where(wf, eps - Vf, 0.0)  # where, not a product: unchecked callers may leave NaN off the graph
     big = 1.0 + K * (margin.max() if margin.size else 0.0)
-    cost = np.zeros((Vf.shape[0], K, K))
-    cost[:, :N, :M] = np.where(wf, -(big + margin), 0.0)
-    col = _hungarian(cost)[:, :N]  # (B, N)
-    bi = np.arange(Vf.shape[0])[:, None]
-    matched = (col < M) & wf[bi, np.arange(N)[None, :], np.minimum(col, M - 1)]
-    return np.where(matched, col, -1).reshape(lead + (N,))
+    out = np.empty((B, N), dtype=np.int64)
+    for s in range(0, B, CHUNK):
+        w = wf[s:s + CHUNK]
+        cost = np.zeros((len(w), K, K))
+        # np.where(w, -(big + margin), 0.0) by arithmetic (where is slow on random masks); the same
+        # values, down to the sign of the zeros.
+        cost[:, :N, :M] = 0.0 - (big + margin[s:s + CHUNK]) * w
+        col = _hungarian(cost)[:, :N]  # (chunk, N)
+        bi = np.arange(len(w))[:, None]
+        matched = (col < M) & w[bi, np.arange(N)[None, :], np.minimum(col, M - 1)]
+        out[s:s + CHUNK] = np.where(matched, col, -1)
+    return out.reshape(lead + (N,))
 
 
 def assign(defender_angles, intruder_xy, defender_mask=None, intruder_mask=None, eps: float = EPS):
@@ -181,6 +251,14 @@ def expert_actions(
     V, win = _margins(phi, p, dm, im, eps)
     j = _assign(V, win, eps)
     employed = j >= 0
-    pj = np.take_along_axis(p, np.maximum(j, 0)[..., None], axis=-2)  # (..., N, 2)
-    act = np.where(employed, chase(phi, heading(phi, pj), hold_tol), 0)
-    return act, employed
+    N, M = V.shape[-2:]
+    B = int(np.prod(j.shape[:-1]))
+    act = np.zeros((B, N), dtype=np.int64)
+    if N and M:
+        # Headings CHUNK states at a time too: one pass over a big batch falls out of cache.
+        phi_f, p_f, j_f = phi.reshape(B, N), p.reshape(B, M, 2), j.reshape(B, N)
+        for s in range(0, B, CHUNK):
+            f, jc = phi_f[s:s + CHUNK], j_f[s:s + CHUNK]
+            pj = np.take_along_axis(p_f[s:s + CHUNK], np.maximum(jc, 0)[..., None], axis=-2)  # (chunk, N, 2)
+            act[s:s + CHUNK] = np.where(jc >= 0, chase(f, heading(f, pj), hold_tol), 0)
+    return act.reshape(j.shape), employed

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 EPS = 0.1  # capture radius
+_UNREACHABLE = np.array([0.0, -np.inf])  # indexed by "unreachable": a mask applied without np.where
 
 
 def wrap(a: np.ndarray) -> np.ndarray:
@@ -92,11 +93,13 @@ def _solve(phi, p):
     return V, beta, anti, theta
 
 
-def pair_values(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
+def pair_values(phi: np.ndarray, p: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Unchecked fast path for all pairs: phi (..., N), p (..., M, 2) -> V (..., N, M).
 
     Same value as `solve`, with the per-intruder terms computed once and the pairwise
-    part kept to cheap arithmetic (this labels the training data).
+    part kept to cheap arithmetic (this labels the training data). The pairwise steps run
+    in place and mask by arithmetic, not np.where (slow on random masks); `out`, if
+    given, receives V.
     """
     px, py = p[..., None, :, 0], p[..., None, :, 1]  # (..., 1, M)
     r2 = px * px + py * py
@@ -104,15 +107,33 @@ def pair_values(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
     half = np.arccos(1.0 / np.maximum(r, 1.0 + 1e-12))
     d_tan = np.sqrt(np.maximum(r2 - 1.0, 0.0))
     f = phi[..., :, None]  # (..., N, 1)
-    delta = np.arctan2(py, px) - f  # (..., N, M)
-    delta -= (2 * np.pi) * np.rint(delta / (2 * np.pi))  # now in [-pi, pi]
-    a1 = np.abs(delta + half)
-    a2 = np.abs(delta - half)
-    m = np.maximum(np.minimum(a1, 2 * np.pi - a1), np.minimum(a2, 2 * np.pi - a2)) - d_tan
+    delta = np.subtract(np.arctan2(py, px), f, out=out)  # (..., N, M)
+    t = delta / (2 * np.pi)
+    np.rint(t, out=t)
+    t *= 2 * np.pi
+    delta -= t  # now in [-pi, pi]
+    a1 = np.add(delta, half, out=t)
+    np.abs(a1, out=a1)
+    a2 = delta
+    a2 -= half
+    np.abs(a2, out=a2)
+    w = 2 * np.pi - a1
+    np.minimum(a1, w, out=a1)
+    np.subtract(2 * np.pi, a2, out=w)
+    np.minimum(a2, w, out=a2)
+    m = np.maximum(a1, a2, out=a2)
+    m -= d_tan
     # Opposite point reachable iff cos(angle to it) >= 1/r, i.e. d . p <= -1.
-    dp = np.cos(f) * px + np.sin(f) * py
-    m_anti = np.pi - np.sqrt(np.maximum(r2 + 1.0 + 2.0 * dp, 0.0))
-    return np.where(dp <= -1.0, np.maximum(m, m_anti), m)
+    dp = np.multiply(np.cos(f), px, out=a1)
+    dp += np.sin(f) * py
+    far = (dp > -1.0).view(np.int8)
+    dp *= 2.0
+    m_anti = np.add(r2 + 1.0, dp, out=dp)
+    np.maximum(m_anti, 0.0, out=m_anti)
+    np.sqrt(m_anti, out=m_anti)
+    np.subtract(np.pi, m_anti, out=m_anti)
+    m_anti += _UNREACHABLE.take(far)  # + 0 where the opposite point is reachable, else -inf
+    return np.maximum(m, m_anti, out=m)
 
 
 def value(defender_angle, intruder_xy) -> np.ndarray:

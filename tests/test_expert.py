@@ -1,11 +1,13 @@
 """The matching expert: maximum cardinality, best total margin, exact assignment, and games."""
 
+import expert_reference as plain
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 
+import sim.expert
 from sim.expert import _hungarian, assign, expert_actions
 from sim.oneonone import EPS, chase, heading, pair_values
 from sim.rollout import rollout
@@ -59,10 +61,41 @@ def test_hungarian_is_exact(K):
     cost[rng.random(cost.shape) < 0.5] = 0.0  # many ties, as in the expert's cost
     cost[:50] = np.round(cost[:50])  # integer costs: heavy ties
     col = _hungarian(cost)
+    np.testing.assert_array_equal(col, plain.hungarian(cost))
     assert all(len(set(c)) == K for c in col)  # a permutation
     ours = np.take_along_axis(cost, col[..., None], 2).sum((1, 2))
     ref = np.array([c[linear_sum_assignment(c)].sum() for c in cost])
     np.testing.assert_allclose(ours, ref, atol=1e-9)
+
+
+@pytest.mark.parametrize("N, M", [(9, 9), (3, 7), (7, 3), (12, 15)])
+def test_fast_expert_matches_the_plain_one_tie_for_tie(N, M):
+    # Swapping two defenders that run the same way round leaves the total margin unchanged, so
+    # many states have exactly tied optima and rounding picks the label: exact agreement needs
+    # the same arithmetic, which is what this checks.
+    rng = np.random.default_rng(7 * N + M)
+    phi, p, dm, im = random_team(rng, 600, N, M)
+    V = plain.pair_values(phi, p)
+    np.testing.assert_array_equal(pair_values(phi, p), V)
+    for masks in [(None, None), (dm, im)]:
+        np.testing.assert_array_equal(assign(phi, p, *masks), plain.assign(phi, p, *masks))
+    win = V < EPS
+    margin = np.where(win, EPS - V, 0.0)
+    K = max(N, M)
+    cost = np.zeros((600, K, K))
+    cost[:, :N, :M] = np.where(win, -(1.0 + K * margin.max() + margin), 0.0)
+    np.testing.assert_array_equal(_hungarian(cost), plain.hungarian(cost))
+
+
+def test_chunked_and_unchunked_give_identical_results(monkeypatch):
+    rng = np.random.default_rng(8)
+    phi, p, dm, im = random_team(rng, 1000, 9, 9)
+    whole = assign(phi, p, dm, im), *expert_actions(phi, p, dm, im)
+    assert 1000 <= sim.expert.CHUNK  # one chunk above
+    for chunk in (1, 37, 256):
+        monkeypatch.setattr(sim.expert, "CHUNK", chunk)
+        for got, want in zip((assign(phi, p, dm, im), *expert_actions(phi, p, dm, im)), whole, strict=True):
+            np.testing.assert_array_equal(got, want)
 
 
 def test_expert_actions_chase_matched_intruder_and_others_hold():
