@@ -19,7 +19,7 @@ from trainer.train import TrainConfig, train
 TINY = dict(hidden=12, feat=12, layers=2)
 SCAN = dict(arch="scan", scan_dim=8)
 ARCHS = {"deepsets": {}, "scan": SCAN, "scan-2layer": dict(SCAN, scan_layers=2),
-         "scan-exact": dict(SCAN, bearing="exact")}
+         "scan-exact": dict(SCAN, bearing="exact"), "scan-bigru": dict(SCAN, scan_core="bigru", scan_layers=2)}
 
 
 def batch(fov=180, B=16, N=5, M=4, seed=0):
@@ -197,6 +197,8 @@ def test_bad_train_config(tmp_path):
         train(TrainConfig(width=9), tmp_path, show_progress=False)
     with pytest.raises(ValueError, match="--comm-dropout"):
         train(TrainConfig(comm_dropout=1.5), tmp_path, show_progress=False)
+    with pytest.raises(ValueError, match="--scan-core"):
+        train(TrainConfig(arch="scan", scan_core="lstm"), tmp_path, show_progress=False)
     with pytest.raises(ValueError, match="--arch"):
         train(TrainConfig(arch="lstm"), tmp_path, show_progress=False)
     with pytest.raises(ValueError, match="--bearing-loss"):

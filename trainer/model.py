@@ -34,6 +34,7 @@ LEVELS = 255  # 8 bits: message value v in [0, 1] travels as round(v * 255)
 
 ARCHS = ("deepsets", "scan")
 BEARINGS = ("learned", "exact")
+SCAN_CORES = ("halves", "bigru")
 
 
 @dataclass
@@ -49,6 +50,7 @@ class Config:
     comm_dropout: float = 0.0
     scan_dim: int = 64  # scan: GRU state size per direction
     scan_layers: int = 1  # scan: stacked GRU layers
+    scan_core: str = "halves"  # scan: "halves" (two sweeps ending at the agent) or "bigru" (see Scan)
     bearing: str = "learned"  # scan: "exact" fixes message byte 0 to the sender's angle (an oracle protocol)
 
     def to_dict(self) -> dict:
@@ -116,7 +118,13 @@ class Scan(nn.Module):
         self.intr_in = nn.Linear(F + 2, d)
         self.mate_in = nn.Linear(F + 2, d)
         self.sweep = nn.Parameter(0.1 * torch.randn(2, d))  # which sweep: from clockwise, from counter-clockwise
+        self.bigru = cfg.scan_core == "bigru"
         self.gru = nn.GRU(d, d, num_layers=cfg.scan_layers, bias=False, batch_first=True)
+        # "bigru": stacked bidirectional GRUs over the whole sequence, read out at the agent: every
+        # layer after the first sees each item's context on both sides. About L recurrent steps per
+        # layer and direction, so several times the cost of "halves" per call.
+        self.grus = nn.ModuleList([nn.GRU(d if i == 0 else 2 * d, d, bias=False, batch_first=True, bidirectional=True)
+                                   for i in range(cfg.scan_layers if self.bigru else 0)])
         self.nu = mlp(2 * F + 2 * d, H, 3, L)
 
     def decode(self, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -145,6 +153,8 @@ class Scan(nn.Module):
             bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
             valid.append(msg_mask)
         x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
+        if self.bigru:
+            return self.nu(torch.cat([rho, self.scan_whole(self.self_in(rho), x, b, ok)], -1))
         # Sweep 0 holds the items at bearing < 0 in increasing bearing; sweep 1 those at >= 0 in
         # decreasing bearing; each ends with the agent itself. Key -10 puts the rest in front.
         inh = torch.stack([ok & (b < 0), ok & (b >= 0)])  # (2, K, I)
@@ -160,6 +170,21 @@ class Scan(nn.Module):
         return self.nu(torch.cat([rho, h[:K], h[K:]], -1))
 
 
+    def scan_whole(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        """The agent (K, d) and its items x (K, I, d) at bearings b (K, I), present where ok: one sequence in
+        bearing order, absent items in front; bidirectional GRUs, masked between layers -> (K, 2d) at the agent."""
+        K = x.shape[0]
+        seq = torch.cat([me.unsqueeze(1), x], 1)  # (K, I + 1, d): the agent is slot 0, at bearing 0
+        key = torch.where(ok, b, torch.full_like(b, -10.0))
+        order = torch.sort(torch.cat([key.new_zeros(K, 1), key], 1), 1)[1]  # (K, I + 1)
+        on = torch.gather(torch.cat([ok.new_ones(K, 1), ok], 1), 1, order).unsqueeze(-1).to(x.dtype)
+        h = torch.gather(seq, 1, order.unsqueeze(-1).expand(-1, -1, seq.shape[-1])) * on
+        for gru in self.grus:
+            h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
+        at = torch.argmax((order == 0).to(torch.int32), 1)  # (K,) the agent's place in the scan
+        return h[torch.arange(K, device=x.device), at]
+
+
 class TeamNet(nn.Module):
     def __init__(self, cfg: Config):
         super().__init__()
@@ -169,6 +194,8 @@ class TeamNet(nn.Module):
             raise ValueError(f"arch must be one of {', '.join(ARCHS)}, got {cfg.arch!r}")
         if cfg.bearing not in BEARINGS:
             raise ValueError(f"bearing must be one of {', '.join(BEARINGS)}, got {cfg.bearing!r}")
+        if cfg.scan_core not in SCAN_CORES:
+            raise ValueError(f"scan_core must be one of {', '.join(SCAN_CORES)}, got {cfg.scan_core!r}")
         if cfg.bearing == "exact" and (cfg.arch != "scan" or cfg.width < 1):
             raise ValueError("bearing 'exact' needs arch 'scan' and width >= 1")
         self.cfg = cfg

@@ -24,7 +24,7 @@ from sim.rollout import play
 from trainer.data import Pool, label, random_states, size_weights, visited
 from trainer.evaluate import team_policy
 from trainer.export import Psi, export_model, make_mu
-from trainer.model import ARCHS, BEARINGS, Config, TeamNet, param_count
+from trainer.model import ARCHS, BEARINGS, SCAN_CORES, Config, TeamNet, param_count
 
 
 @dataclass
@@ -50,6 +50,7 @@ class TrainConfig:
     msg_l2: float = 0.0
     scan_dim: int = 64
     scan_layers: int = 1
+    scan_core: str = "halves"
     bearing: str = "learned"
     bearing_loss: float = 0.0  # scan: weight of 1 - cos(decoded - true sender bearing), training only
     n_max: int = 9  # largest team size in training (defenders and intruders)
@@ -62,6 +63,7 @@ class TrainConfig:
         return Config(arch=self.arch, width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers,
                       feat=self.feat, body_frame=self.body_frame, msg_norm=self.msg_norm,
                       comm_dropout=self.comm_dropout, scan_dim=self.scan_dim, scan_layers=self.scan_layers,
+                      scan_core=self.scan_core,
                       bearing=self.bearing)
 
 
@@ -77,6 +79,8 @@ def check(cfg: TrainConfig) -> None:
         problems.append("--bearing exact needs --arch scan and --width >= 1")
     if cfg.bearing_loss < 0 or (cfg.bearing_loss > 0 and cfg.arch != "scan"):
         problems.append(f"--bearing-loss must be >= 0 and needs --arch scan, got {cfg.bearing_loss}")
+    if cfg.scan_core not in SCAN_CORES:
+        problems.append(f"--scan-core must be one of {', '.join(SCAN_CORES)}, got {cfg.scan_core!r}")
     if not 0 <= cfg.width <= 7:
         problems.append(f"--width must be 0..7, got {cfg.width}")
     if not 0 <= cfg.comm_dropout < 1:
