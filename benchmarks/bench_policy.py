@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -55,6 +56,13 @@ def fresh_models(out: Path) -> list[Path]:
     return paths
 
 
+def core(manifest: dict) -> str:
+    net = manifest.get("network", {})
+    if manifest.get("arch", "deepsets") != "scan":
+        return "deepsets"
+    return f"scan {net.get('scan_core', 'halves')} {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", type=Path, default=[Path("models/fov360-w1-deepsets"),
@@ -76,8 +84,11 @@ def main() -> None:
         for i, (m, x) in enumerate(zip(models, args, strict=True)):
             times[i].append(call_us(m, x, a.calls))
     base = statistics.median(times[0])
-    print(json.dumps({"n": a.n, "threads": 1, "rounds": a.rounds, "calls_per_round": a.calls, "results": [
-        {"model": str(p), "arch": m.manifest.get("arch", "deepsets"),
+    machine = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu_count": os.cpu_count(),
+               "loadavg_1m": os.getloadavg()[0], "torch": torch.__version__}
+    print(json.dumps({"n": a.n, "threads": 1, "rounds": a.rounds, "calls_per_round": a.calls, "machine": machine,
+                      "results": [
+        {"model": str(p), "arch": m.manifest.get("arch", "deepsets"), "core": core(m.manifest),
          "psi_mu_us_median": round(statistics.median(t), 1),
          "min": round(min(t), 1), "max": round(max(t), 1), "ratio_to_first": round(statistics.median(t) / base, 2)}
         for p, m, t in zip(paths, models, times, strict=True)]}, indent=2))

@@ -41,10 +41,11 @@ def head(cells, right: int) -> list[str]:
 
 # name in the tables, results file, which mean it holds (expert or policy)
 SIZES = [("expert", "sizes_expert", "expert"),
-         ("fov360-w1", "sizes_fov360-w1", "policy"), ("fov360-w1-n15", "sizes_fov360-w1-n15", "policy"),
-         ("fov180-w2", "sizes_fov180-w2", "policy"), ("fov180-w2-n15", "sizes_fov180-w2-n15", "policy"),
+         ("fov360-w1", "sizes_fov360-w1", "policy"), ("fov180-w2", "sizes_fov180-w2", "policy"),
+         ("fov360-w1-deepsets", "sizes_fov360-w1-deepsets", "policy"),
          ("greedy 360°", "sizes_greedy360", "policy"), ("greedy 180°", "sizes_greedy180", "policy"),
          ("engineered 360°", "sizes_engineered", "policy")]
+LARGE = ("fov360-w1", "fov180-w2", "fov360-w1-deepsets")
 
 
 def headline() -> list[str]:
@@ -65,6 +66,64 @@ def sizes() -> list[str]:
     out = head(["n", "expert captures"] + [c for c, _ in cols], len(cols) + 2)
     for n in sorted(expert):
         out.append(row([n, f"{expert[n]:.2f}"] + [f"{r[n]:.3f}" if n in r else "" for _, r in cols]))
+    return out
+
+
+def large() -> list[str]:
+    """Teams larger than any trained on: mean captures (ratio to the expert) at n = 30 and 60."""
+    runs = {(m, n): load(f"large{n}_{m}") for m in LARGE for n in (30, 60)}
+    out = head(["n", "games", "expert"] + list(LARGE), len(LARGE) + 2)
+    for n in (30, 60):
+        got = [runs[(m, n)] for m in LARGE if runs[(m, n)]]
+        if not got:
+            continue
+        r0 = got[0]["results"][0]
+        cells = []
+        for m in LARGE:
+            d = runs[(m, n)]
+            r = d["results"][0] if d else None
+            cells.append(f"{r['policy_captures']:.2f} ({r['ratio']:.3f})" if r else "")
+        out.append(row([n, r0["games"], f"{r0['expert_captures']:.2f}"] + cells))
+    return out
+
+
+# fit_ceiling variant, what it is
+FIT = [("learned", "deepsets, learned 1-byte message (the paper's network)"),
+       ("scan-exact", "scan, teammate bearings exact (message byte 0 = the sender's angle)"),
+       ("scan-unshaped", "scan, learned 1-byte message, nothing shapes it"),
+       ("scan", "scan, learned 1-byte message + training-only bearing loss (the shipped recipe)")]
+
+
+def fit() -> list[str]:
+    """scripts/fit_scan.sh: per-step agreement with the expert on held-out random placements."""
+    curves = {v: load(f"fit_{v}") for v, _ in FIT}
+    steps = sorted({c["step"] for d in curves.values() if d for c in d["curve"]})
+    out = head(["variant (360°, random states, no DAgger)"] + [f"{s:,} steps: n = 3 / 6 / 9" for s in steps],
+               len(steps))
+    for v, what in FIT:
+        d = curves[v]
+        if not d:
+            continue
+        at = {c["step"]: c["agreement"] for c in d["curve"]}
+        out.append(row([f"{v}: {what}"] + [" / ".join(f"{at[s][k]:.3f}" for k in ("3", "6", "9")) if s in at else ""
+                                           for s in steps]))
+    return out
+
+
+# results file, what the step is
+STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, 15,001 steps (`fov360-w1-deepsets`), clean links"),
+         ("sizes_fov360-w1", "scan + bearing loss + DAgger, 5,000 steps (`fov360-w1`), clean links"),
+         ("dropcheck_fov360-w1_0.3", "the same scan model at 30 % message drop"),
+         ("dropcheck_fov360-w1-drop30_0.3", "+ comm-dropout 0.3 in training (`fov360-w1-drop30`), at 30 % drop")]
+
+
+def steps() -> list[str]:
+    """Closed loop, 200 held-out paired games per size: the steps from the paper's network to the shipped ones."""
+    out = head(["step (360°, w = 1)", "n = 3", "n = 6", "n = 9", "n = 15"], 4)
+    for f, what in STEPS:
+        d = load(f)
+        if d:
+            out.append(row([what] + _four(by_n(d))))
     return out
 
 
@@ -146,35 +205,19 @@ def ablation() -> list[str]:
     return out
 
 
-def resumed() -> list[str]:
-    """The shipped 15,000-step exports against the same runs resumed to their planned 20,000 steps."""
-    pairs = [("fov360-w1", "drop 0", "sizes_fov360-w1", "resumed20k_fov360-w1"),
-             ("fov180-w2", "drop 0", "sizes_fov180-w2", "resumed20k_fov180-w2"),
-             ("fov360-w1", "drop 0.3", "dropcheck_fov360-w1_0.3", "resumed20k_dropcheck_fov360-w1_0.3"),
-             ("fov360-w1-drop30", "drop 0.3", "dropcheck_fov360-w1-drop30_0.3",
-              "resumed20k_dropcheck_fov360-w1-drop30_0.3")]
-    out = head(["model", "condition", "n = 3", "n = 6", "n = 9", "n = 15"], 4)
-    for m, cond, a, b in pairs:
-        ra, rb = by_n(load(a)), by_n(load(b))
-        out.append(row([m, cond] + [f"{ra[n]:.3f} / {rb[n]:.3f}" if n in ra and n in rb else ""
-                                    for n in (3, 6, 9, 15)]))
-    return out
-
-
-# results file, options on top of `trainer train --fov 360 --width 1 --dagger 6`, steps
-VARIANTS = [("sizes_fov360-w1", "shipped `fov360-w1`: `--seed 1` (128 wide, 3 layers)", "15,001"),
-            ("resumed20k_fov360-w1", "the same run resumed to its planned end", "20,000"),
+# results file, options on top of `trainer train --fov 360 --width 1 --dagger 6` (arch deepsets), steps
+VARIANTS = [("sizes_fov360-w1-deepsets", "`--seed 1 --iters 20000`, stopped at 15,001: `fov360-w1-deepsets`", "15,001"),
             ("exp_l4", "`--seed 3 --layers 4`", "13,000"),
             ("exp_l5", "`--seed 3 --layers 5`", "10,000"),
             ("exp_b1024", "`--seed 3 --batch 1024 --lr 0.002`", "6,000"),
             ("exp_nmax12", "`--seed 3 --n-max 12`", "15,000"),
             ("exp_nmax12s1", "`--seed 1 --n-max 12`", "15,000"),
-            ("exp_nmax15", "`--seed 3 --n-max 15`: shipped as `fov360-w1-n15`", "12,000"),
+            ("exp_nmax15", "`--seed 3 --n-max 15`", "12,000"),
             ("exp_nmax15s5", "`--seed 5 --n-max 15`", "12,000"),
             ("exp_nmax15s7", "`--seed 7 --n-max 15`", "12,000"),
-            ("sizes_fov180-w2", "180°, w = 2: shipped `fov180-w2`, `--fov 180 --width 2 --seed 1`", "15,001"),
-            ("exp_nmax15_fov180", "180°, w = 2: `--fov 180 --width 2 --seed 3 --n-max 15`: shipped as "
-                                  "`fov180-w2-n15`", "12,000")]
+            ("exp_fov180-w2", "180°, w = 2: `--fov 180 --width 2 --seed 1 --iters 20000`, stopped at 15,001",
+             "15,001"),
+            ("exp_nmax15_fov180", "180°, w = 2: `--fov 180 --width 2 --seed 3 --n-max 15`", "12,000")]
 
 
 def variants() -> list[str]:
@@ -184,6 +227,37 @@ def variants() -> list[str]:
         d = load(f)
         if d:
             out.append(row([what, f"`{f}.json`", steps] + _four(by_n(d))))
+    return out
+
+
+def policy_cost() -> list[str]:
+    """benchmarks/bench_policy.py: one agent's psi + mu call at 15 vs 15, median of rounds."""
+    f = folder / "bench_policy.json"
+    if not f.exists():
+        return []
+    d = json.loads(f.read_text())
+    out = head(["model", "arch", "µs per call (median)", "min - max of rounds", "ratio to the first"], 3)
+    for r in d["results"]:
+        out.append(row([f"`{r['model']}`", r.get("core", r["arch"]), f"{r['psi_mu_us_median']:.0f}",
+                        f"{r['min']:.0f} - {r['max']:.0f}", f"{r['ratio_to_first']:.2f}"]))
+    return out
+
+
+SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets")
+
+
+def shipped() -> list[str]:
+    """The shipped models: architecture, training command, steps and time, from each manifest."""
+    out = head(["model", "arch", "command (also in its `manifest.json`)", "steps", "CPU min", "wall min"], 3)
+    for m in SHIPPED:
+        f = ROOT / "models" / m / "manifest.json"
+        if not f.exists():
+            continue
+        man = json.loads(f.read_text())
+        t = man["training"]
+        cpu = f"{t['cpu_s'] / 60:.0f}" if "cpu_s" in t else ""
+        out.append(row([f"`models/{m}`", man.get("arch", "deepsets"), f"`{t['command']}`",
+                        f"{t['iters']:,} of {t['iters_planned']:,}", cpu, f"{t['wall_s'] / 60:.0f}"]))
     return out
 
 
@@ -206,7 +280,9 @@ def baselines() -> list[str]:
 
 
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
-          "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "resumed": resumed,
+          "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
+          "steps": steps, "shipped": shipped,
+          "policy-cost": policy_cost,
           "variants": variants, "baselines": baselines}
 
 
