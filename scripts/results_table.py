@@ -261,6 +261,17 @@ def shipped() -> list[str]:
     return out
 
 
+def probes() -> list[str]:
+    """The closed-loop probes logged during training (60 paired games per size, seed 777), from the manifests."""
+    out = head(["model", "step", "n = 3", "n = 6", "n = 9", "n = 15"], 5)
+    for m in SHIPPED:
+        f = ROOT / "models" / m / "manifest.json"
+        if f.exists():
+            for p in json.loads(f.read_text()).get("evaluation", {}).get("probes", []):
+                out.append(row([f"`{m}`", f"{p['it']:,}"] + [f"{p['ratio'][k]:.3f}" for k in ("3", "6", "9", "15")]))
+    return out
+
+
 def baselines() -> list[str]:
     """python -m sim.demo --games 200 --seed 7: the expert and the baselines on the same games, and the
     size of the expert's matching at the start (docs/expert_captures.json)."""
@@ -282,7 +293,7 @@ def baselines() -> list[str]:
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
-          "policy-cost": policy_cost,
+          "policy-cost": policy_cost, "probes": probes,
           "variants": variants, "baselines": baselines}
 
 
