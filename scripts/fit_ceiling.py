@@ -127,6 +127,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=256, help="states per step, split over 4 team sizes")
     ap.add_argument("--scan-dim", type=int, default=64)
     ap.add_argument("--scan-layers", type=int, default=1)
+    ap.add_argument("--scan-context", type=int, default=0)
+    ap.add_argument("--scan-core", default="halves", choices=("halves", "bigru", "mingru"))
     ap.add_argument("--bearing-loss", type=float, default=1.0, help="weight of the bearing loss (variant scan)")
     ap.add_argument("--json", type=Path, help="also write the agreement curve here")
     args = ap.parse_args()
@@ -137,13 +139,15 @@ def main() -> None:
     scan = args.variant.startswith("scan")
     net = cls(Config(width=0 if args.variant == "w0" else 1, hidden=args.hidden, feat=args.feat,
                      arch="scan" if scan else "deepsets", scan_dim=args.scan_dim, scan_layers=args.scan_layers,
+                     scan_core=args.scan_core, scan_context=args.scan_context,
                      bearing="exact" if args.variant == "scan-exact" else "learned"))
     shaped = args.bearing_loss if args.variant == "scan" else 0.0
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=5e-5)
     weights = size_weights(9, 1.5)
     t0, curve = time.time(), []
-    print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, scan {args.scan_layers}x{args.scan_dim} "
+    print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, "
+          f"scan {args.scan_core} {args.scan_layers}x{args.scan_dim} context {args.scan_context} "
           f"(if scan), seed {args.seed}; agreement on {EVAL_SEED}", flush=True)
     for it in range(args.steps):
         parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("lg", "lb", "xy", "xy_t", "emp", "emp_t", "bear")}

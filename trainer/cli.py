@@ -40,8 +40,11 @@ def train(
     msg_l2: float = typer.Option(0.0, help="L2 penalty on message values."),
     scan_dim: int = typer.Option(64, help="scan: GRU state size."),
     scan_layers: int = typer.Option(1, help="scan: stacked GRU layers."),
-    scan_core: str = typer.Option("halves", help="scan: halves (two sweeps that end at the agent; cheap) or bigru "
-                                  "(bidirectional GRUs over the whole bearing order, read out at the agent)."),
+    scan_core: str = typer.Option("halves", help="scan: halves (two sweeps that end at the agent; cheap), bigru "
+                                  "(bidirectional GRUs over the whole bearing order, read out at the agent) or "
+                                  "mingru (bidirectional minGRU layers, computed without a step loop)."),
+    scan_context: int = typer.Option(0, help="scan: residual layers mixing each item with its neighbours in "
+                                     "bearing order (+-1, +-2, +-4 ..) before the core."),
     bearing: str = typer.Option("learned", help="scan: learned (messages are learned) or exact (message byte 0 "
                                 "is fixed to the sender's angle: an oracle protocol, for ablations)."),
     bearing_loss: float = typer.Option(0.0, help="scan: weight of a training-only loss that makes the decoded "
@@ -59,7 +62,8 @@ def train(
     from trainer.train import TrainConfig
     from trainer.train import train as run
 
-    cfg = TrainConfig(arch=arch, scan_dim=scan_dim, scan_layers=scan_layers, scan_core=scan_core, bearing=bearing,
+    cfg = TrainConfig(arch=arch, scan_dim=scan_dim, scan_layers=scan_layers, scan_core=scan_core,
+                      scan_context=scan_context, bearing=bearing,
                       bearing_loss=bearing_loss, fov=fov, width=width, comm_dropout=comm_dropout, dagger=dagger,
                       dagger_games=dagger_games, iters=iters, batch=batch, groups=groups,
                       lr=lr, seed=seed, hidden=hidden, layers=layers, feat=feat, body_frame=not paper_perception,

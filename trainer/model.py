@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn
+from torch.nn.functional import softplus
 
 ACTIONS = (-1, 0, 1)  # logit index -> action: clockwise, hold, counter-clockwise
 LEVELS = 255  # 8 bits: message value v in [0, 1] travels as round(v * 255)
@@ -34,7 +35,7 @@ LEVELS = 255  # 8 bits: message value v in [0, 1] travels as round(v * 255)
 
 ARCHS = ("deepsets", "scan")
 BEARINGS = ("learned", "exact")
-SCAN_CORES = ("halves", "bigru")
+SCAN_CORES = ("halves", "bigru", "mingru")
 
 
 @dataclass
@@ -50,7 +51,8 @@ class Config:
     comm_dropout: float = 0.0
     scan_dim: int = 64  # scan: GRU state size per direction
     scan_layers: int = 1  # scan: stacked GRU layers
-    scan_core: str = "halves"  # scan: "halves" (two sweeps ending at the agent) or "bigru" (see Scan)
+    scan_core: str = "halves"  # scan: "halves", "bigru" or "mingru" (see those classes)
+    scan_context: int = 0  # scan: neighbour layers over the bearing order before the core (see Context)
     bearing: str = "learned"  # scan: "exact" fixes message byte 0 to the sender's angle (an oracle protocol)
 
     def to_dict(self) -> dict:
@@ -97,17 +99,153 @@ def rotate_into(own: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     return torch.stack([c * pts[..., 0] + s * pts[..., 1], -s * pts[..., 0] + c * pts[..., 1]], -1)
 
 
-class Scan(nn.Module):
-    """sigma and nu of arch "scan", for K agents at once; scriptable, so training and export share it.
+def min_gru(k: torch.Tensor, v: torch.Tensor, on: torch.Tensor, heads: int) -> torch.Tensor:
+    """Bidirectional minGRU (Feng et al. 2024, "Were RNNs all we needed?") over T, all steps at once.
+    Forward h_t = (1 - z_t) h_(t-1) + z_t v_t with z_t = sigmoid(k_t), h_0 = 0, and the same backward.
+    The gate depends on the input only, so h_t = sum_(s<=t) exp(A_t - A_s) z_s v_s with A the cumulative
+    log(1 - z): one masked (T, T) matrix product per head. A gate is shared by the d / heads channels
+    of a head (Mamba-2's scalar decay), which keeps that matrix small.
+    k (K, T, 2 heads) gates, v (K, T, 2, d) inputs, on (K, T) present -> (K, T, 2d): forward, backward.
+    An absent step keeps h exactly (z = 0)."""
+    K, T = on.shape
+    lk = -softplus(k) * on.unsqueeze(-1)  # log(1 - z), (K, T, 2H); 0 where absent
+    zin = torch.sigmoid(k) * on.unsqueeze(-1)  # z, 0 where absent
+    fw, bw = lk.chunk(2, -1)
+    a = torch.cat([torch.cumsum(fw, 1), torch.cumsum(bw.flip(1), 1).flip(1)], -1).transpose(1, 2)  # (K, 2H, T)
+    gap = a.unsqueeze(-1) - a.unsqueeze(-2)  # (K, 2H, t, s): log of the decay from s to t
+    tri = torch.ones(T, T, dtype=torch.bool, device=k.device).tril()
+    look = torch.cat([tri.expand(heads, T, T), tri.t().expand(heads, T, T)])  # forward sees s <= t
+    w = torch.exp(gap.clamp(max=0.0)) * look  # (K, 2H, T, T); gap <= 0 where looked at
+    x = zin.reshape(K, T, 2 * heads, 1) * v.reshape(K, T, 2 * heads, -1)
+    x = x.transpose(1, 2).contiguous()  # (K, 2H, T, d/H)
+    return torch.matmul(w, x).transpose(1, 2).reshape(K, T, -1)
 
-    The agent's place in the bearing order splits the circle into two halves, and a bidirectional
+
+def bearing_order(me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor):
+    """The agent (K, d) and its items x (K, I, d) at bearings b (K, I), present where ok, as one sequence in
+    bearing order (absent items in front) -> seq (K, I + 1, d), present (K, I + 1, 1), the agent's place (K,)."""
+    K = x.shape[0]
+    seq = torch.cat([me.unsqueeze(1), x], 1)  # the agent is slot 0, at bearing 0
+    key = torch.where(ok, b, torch.full_like(b, -10.0))
+    order = torch.sort(torch.cat([key.new_zeros(K, 1), key], 1), 1)[1]  # (K, I + 1)
+    on = torch.gather(torch.cat([ok.new_ones(K, 1), ok], 1), 1, order).unsqueeze(-1).to(x.dtype)
+    seq = torch.gather(seq, 1, order.unsqueeze(-1).expand(-1, -1, seq.shape[-1])) * on
+    return seq, on, torch.argmax((order == 0).to(torch.int32), 1)
+
+
+class Halves(nn.Module):
+    """The agent's place in the bearing order splits the circle into two halves, and a bidirectional
     recurrence read out at the agent is two sweeps that end there: one from the far side clockwise
     round to the agent, one counter-clockwise. Each half is scanned as its own sequence ending at the
-    agent, so a call costs about L/2 recurrent steps instead of 2L (the recurrence, not its width, is
-    the cost of one call), and both halves go through one GRU call, told apart by a learned offset.
-    Absent items and those of the other half are zero and sorted to the front, and the GRU has no
-    bias: from a zero state a zero input stays exactly zero, so padded slots change nothing.
-    """
+    agent, so a call costs about L/2 recurrent steps instead of 2L, and both halves go through one GRU
+    call, told apart by a learned offset. Absent items and those of the other half are zero and sorted
+    to the front, and the GRU has no bias: from a zero state a zero input stays exactly zero."""
+
+    def __init__(self, d: int, layers: int):
+        super().__init__()
+        self.sweep = nn.Parameter(0.1 * torch.randn(2, d))  # which sweep: from clockwise, from counter-clockwise
+        self.gru = nn.GRU(d, d, num_layers=layers, bias=False, batch_first=True)
+
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        """me (K, d), items x (K, I, d) at bearings b (K, I), present where ok -> (K, 2d) at the agent."""
+        K = x.shape[0]
+        # Sweep 0 holds the items at bearing < 0 in increasing bearing; sweep 1 those at >= 0 in
+        # decreasing bearing; each ends with the agent itself. Key -10 puts the rest in front.
+        inh = torch.stack([ok & (b < 0), ok & (b >= 0)])  # (2, K, I)
+        key = torch.where(inh, torch.stack([b, -b]), torch.full_like(inh, -10.0, dtype=b.dtype))
+        key = torch.cat([key, key.new_ones(2, K, 1)], 2)  # the agent last: (2, K, I + 1)
+        seq = torch.cat([x, me.unsqueeze(1)], 1)  # (K, I + 1, d)
+        on = torch.cat([inh, inh.new_ones(2, K, 1)], 2).to(x.dtype)  # (2, K, I + 1)
+        seq = (seq.unsqueeze(0) + self.sweep[:, None, None, :]) * on.unsqueeze(-1)  # (2, K, I + 1, d)
+        T = int(on.sum(2).max())  # the longest sweep: the front beyond it is all zero
+        order = torch.sort(key, 2)[1][:, :, -T:]  # (2, K, T)
+        seq = torch.gather(seq, 2, order.unsqueeze(-1).expand(-1, -1, -1, seq.shape[-1]))
+        h = self.gru(seq.reshape(2 * K, T, -1))[1][-1]  # (2K, d) the state on reaching the agent
+        return torch.cat([h[:K], h[K:]], -1)
+
+
+class BiGRU(nn.Module):
+    """Stacked bidirectional GRUs over the whole bearing order, masked between layers, read out at the
+    agent: every layer after the first sees each item's context on both sides. About L recurrent steps
+    per layer and direction, so several times the cost of Halves per call."""
+
+    def __init__(self, d: int, layers: int):
+        super().__init__()
+        self.grus = nn.ModuleList([nn.GRU(d if i == 0 else 2 * d, d, bias=False, batch_first=True, bidirectional=True)
+                                   for i in range(layers)])
+
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        h, on, at = bearing_order(me, x, b, ok)
+        for gru in self.grus:
+            h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
+        return h[torch.arange(x.shape[0], device=x.device), at]
+
+
+class MinLayer(nn.Module):
+    """One bidirectional minGRU layer with a residual per-item MLP: (K, T, d) -> (K, T, d), (K, T, 2d)."""
+
+    def __init__(self, d: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.gates = nn.Linear(d, 2 * heads)  # forward and backward, one gate per head
+        self.values = nn.Linear(d, 2 * d)
+        self.mix = mlp(3 * d, 2 * d, d, 2)
+
+    def forward(self, h: torch.Tensor, on: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        K, T, d = h.shape
+        both = min_gru(self.gates(h), self.values(h).reshape(K, T, 2, d), on, self.heads)  # (K, T, 2d)
+        return (h + self.mix(torch.cat([h, both], -1))) * on.unsqueeze(-1), both
+
+
+class MinGRU(nn.Module):
+    """Stacked bidirectional minGRU layers over the whole bearing order, read out at the agent: the
+    context on both sides as in BiGRU, but each layer is a few tensor ops whatever the length."""
+
+    def __init__(self, d: int, layers: int, heads: int = 8):
+        super().__init__()
+        self.layers = nn.ModuleList([MinLayer(d, heads) for _ in range(layers)])
+
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        h, on, at = bearing_order(me, x, b, ok)
+        on = on.squeeze(-1)
+        both = h.new_zeros(h.shape[0], h.shape[1], 2 * h.shape[2])
+        for layer in self.layers:
+            h, both = layer(h, on)
+        return both[torch.arange(x.shape[0], device=x.device), at]
+
+
+class Context(nn.Module):
+    """Residual layers over the circular bearing order, each item mixed with its neighbours at +-1, +-2,
+    +-4 .. places: two-sided context before the core's sweeps, at a few tensor ops per layer (a recurrence
+    would cost a step per item). Absent items stay zero and are never anyone's neighbour."""
+
+    def __init__(self, d: int, layers: int):
+        super().__init__()
+        self.mix = nn.ModuleList([mlp(3 * d, 2 * d, d, 2) for _ in range(layers)])
+
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor):
+        """me (K, d), x (K, I, d), b, ok (K, I) -> me, x with context, in their own order."""
+        h, on, _ = bearing_order(me, x, b, ok)  # (K, T, d), present items are the last n of T
+        K, T, d = h.shape
+        n = on.squeeze(-1).sum(1, keepdim=True).long()  # (K, 1) present, the agent included
+        first = T - n
+        pos = torch.arange(T, device=h.device).unsqueeze(0)  # (1, T)
+        rel = (pos - first).clamp_min(0)  # place among the present items
+        hop = 1
+        for mix in self.mix:
+            prev = (first + (rel - hop) % n).unsqueeze(-1).expand(-1, -1, d)
+            nxt = (first + (rel + hop) % n).unsqueeze(-1).expand(-1, -1, d)
+            h = (h + mix(torch.cat([torch.gather(h, 1, prev), h, torch.gather(h, 1, nxt)], -1))) * on
+            hop = 2 * hop
+        key = torch.where(ok, b, torch.full_like(b, -10.0))
+        order = torch.sort(torch.cat([key.new_zeros(K, 1), key], 1), 1)[1]  # as bearing_order
+        back = torch.gather(h, 1, torch.argsort(order, 1).unsqueeze(-1).expand(-1, -1, d))  # original order
+        return back[:, 0], back[:, 1:]
+
+
+class Scan(nn.Module):
+    """sigma and nu of arch "scan", for K agents at once; scriptable, so training and export share it.
+    The core (Halves, BiGRU or MinGRU) scans the items in bearing order and reads out at the agent."""
 
     def __init__(self, cfg: Config):
         super().__init__()
@@ -117,14 +255,8 @@ class Scan(nn.Module):
         self.self_in = nn.Linear(2 * F, d)
         self.intr_in = nn.Linear(F + 2, d)
         self.mate_in = nn.Linear(F + 2, d)
-        self.sweep = nn.Parameter(0.1 * torch.randn(2, d))  # which sweep: from clockwise, from counter-clockwise
-        self.bigru = cfg.scan_core == "bigru"
-        self.gru = nn.GRU(d, d, num_layers=cfg.scan_layers, bias=False, batch_first=True)
-        # "bigru": stacked bidirectional GRUs over the whole sequence, read out at the agent: every
-        # layer after the first sees each item's context on both sides. About L recurrent steps per
-        # layer and direction, so several times the cost of "halves" per call.
-        self.grus = nn.ModuleList([nn.GRU(d if i == 0 else 2 * d, d, bias=False, batch_first=True, bidirectional=True)
-                                   for i in range(cfg.scan_layers if self.bigru else 0)])
+        self.context = Context(d, cfg.scan_context)
+        self.core = {"halves": Halves, "bigru": BiGRU, "mingru": MinGRU}[cfg.scan_core](d, cfg.scan_layers)
         self.nu = mlp(2 * F + 2 * d, H, 3, L)
 
     def decode(self, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -141,7 +273,6 @@ class Scan(nn.Module):
                 intr_mask: torch.Tensor, vals: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
         """own (K, 2), rho (K, 2F), a = rho_a per intruder (K, M, F), intr (K, M, 2), intr_mask (K, M),
         vals (K, J, w) message values, msg_mask (K, J) -> logits (K, 3)."""
-        K = own.shape[0]
         ri = rotate_into(own, intr)  # (K, M, 2) the agent on +x
         items = [self.intr_in(torch.cat([a, ri / ri.norm(2, -1, True).clamp_min(1e-6)], -1))]  # (K, M, d)
         bear = [torch.atan2(ri[..., 1], ri[..., 0])]  # (K, M) bearing relative to the agent, (-pi, pi]
@@ -153,36 +284,10 @@ class Scan(nn.Module):
             bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
             valid.append(msg_mask)
         x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
-        if self.bigru:
-            return self.nu(torch.cat([rho, self.scan_whole(self.self_in(rho), x, b, ok)], -1))
-        # Sweep 0 holds the items at bearing < 0 in increasing bearing; sweep 1 those at >= 0 in
-        # decreasing bearing; each ends with the agent itself. Key -10 puts the rest in front.
-        inh = torch.stack([ok & (b < 0), ok & (b >= 0)])  # (2, K, I)
-        key = torch.where(inh, torch.stack([b, -b]), torch.full_like(inh, -10.0, dtype=b.dtype))
-        key = torch.cat([key, key.new_ones(2, K, 1)], 2)  # the agent last: (2, K, I + 1)
-        seq = torch.cat([x, self.self_in(rho).unsqueeze(1)], 1)  # (K, I + 1, d)
-        on = torch.cat([inh, inh.new_ones(2, K, 1)], 2).to(x.dtype)  # (2, K, I + 1)
-        seq = (seq.unsqueeze(0) + self.sweep[:, None, None, :]) * on.unsqueeze(-1)  # (2, K, I + 1, d)
-        T = int(on.sum(2).max())  # the longest sweep: the front beyond it is all zero
-        order = torch.sort(key, 2)[1][:, :, -T:]  # (2, K, T)
-        seq = torch.gather(seq, 2, order.unsqueeze(-1).expand(-1, -1, -1, seq.shape[-1]))
-        h = self.gru(seq.reshape(2 * K, T, -1))[1][-1]  # (2K, d) the state on reaching the agent
-        return self.nu(torch.cat([rho, h[:K], h[K:]], -1))
-
-
-    def scan_whole(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
-        """The agent (K, d) and its items x (K, I, d) at bearings b (K, I), present where ok: one sequence in
-        bearing order, absent items in front; bidirectional GRUs, masked between layers -> (K, 2d) at the agent."""
-        K = x.shape[0]
-        seq = torch.cat([me.unsqueeze(1), x], 1)  # (K, I + 1, d): the agent is slot 0, at bearing 0
-        key = torch.where(ok, b, torch.full_like(b, -10.0))
-        order = torch.sort(torch.cat([key.new_zeros(K, 1), key], 1), 1)[1]  # (K, I + 1)
-        on = torch.gather(torch.cat([ok.new_ones(K, 1), ok], 1), 1, order).unsqueeze(-1).to(x.dtype)
-        h = torch.gather(seq, 1, order.unsqueeze(-1).expand(-1, -1, seq.shape[-1])) * on
-        for gru in self.grus:
-            h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
-        at = torch.argmax((order == 0).to(torch.int32), 1)  # (K,) the agent's place in the scan
-        return h[torch.arange(K, device=x.device), at]
+        me = self.self_in(rho)
+        if len(self.context.mix) > 0:
+            me, x = self.context(me, x, b, ok)
+        return self.nu(torch.cat([rho, self.core(me, x, b, ok)], -1))
 
 
 class TeamNet(nn.Module):
