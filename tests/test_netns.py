@@ -8,11 +8,14 @@ namespaces cannot be made (not root)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import netns
+import numpy as np
 import pytest
 
 from sim.rollout import rollout
@@ -36,6 +39,17 @@ def wait_exit(p: subprocess.Popen, timeout: float, log: Path) -> int:
         return p.wait(timeout)
     except subprocess.TimeoutExpired:
         pytest.fail(f"{p.args[3:6]} did not finish in {timeout} s; log:\n{log.read_text()[-3000:]}")
+
+
+def start_router(h: netns.Host, tmp: Path, *flags: str) -> str:
+    """A router on host h, port 7447; returns its endpoint once it listens (clients give up at once otherwise)."""
+    ep, log = f"tcp/{h.addr}:7447", tmp / "router.log"
+    p = h.run([*CLI, "router", "--listen", ep, *flags], log)
+    end = time.monotonic() + 30
+    while "listening on" not in log.read_text():
+        assert p.poll() is None and time.monotonic() < end, log.read_text()
+        time.sleep(0.05)
+    return ep
 
 
 def start_agents(net: netns.Net, model: Path, team: str, tmp: Path, zflags: list[str]) -> dict[str, subprocess.Popen]:
@@ -88,8 +102,7 @@ def test_lockstep_across_hosts_through_a_router(net, tiny_model, team, tmp_path)
     r = net.host("r")
     for h in ("s", *SPREAD):
         net.host(h)
-    ep = f"tcp/{r.addr}:7447"
-    r.run([*CLI, "router", "--listen", ep], tmp_path / "router.log")
+    ep = start_router(r, tmp_path)
     zflags = ["--zenoh-mode", "client", "--connect", ep, "--no-multicast"]
     agents = start_agents(net, tiny_model, team, tmp_path, zflags)
     res = play_sim(net, team, tmp_path, zflags, n, games, seed)
@@ -109,3 +122,60 @@ def test_lockstep_across_hosts_by_multicast_scouting(net, tiny_model, team, tmp_
     same_games_as_eval(res, tiny_model, n, games, seed)
     for host, p in agents.items():
         assert wait_exit(p, 30, tmp_path / f"{host}.log") == 0
+
+
+# Real link faults ------------------------------------------------------------------------------------------
+
+# A cable cut is not a kill -9: no socket closes, so a session notices only when the peer's lease runs out
+# (zenoh's default: 10 s, keep-alives every lease/4). The test shortens it for every session.
+LEASE_MS = int(os.environ.get("AGENTNET_TEST_LEASE_MS", "2000"))
+
+
+def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_path):
+    n, games, seed = 4, 3, 3
+    r = net.host("r")
+    s = net.host("s")
+    for h in SPREAD:
+        net.host(h)
+    conf = tmp_path / "lease.json5"
+    conf.write_text(json.dumps({"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": 4}}}}))
+    ep = start_router(r, tmp_path, "--zenoh-config", str(conf))
+    zflags = ["--zenoh-mode", "client", "--connect", ep, "--no-multicast", "--zenoh-config", str(conf)]
+    agents = start_agents(net, tiny_model, team, tmp_path, zflags)
+    a3 = net.hosts["a3"]  # hosts agent 3 alone
+    cuts = [{"game": 0, "step": 5, "hub": net.hub, "port": a3.port, "ids": [3], "away_steps": 15},
+            {"game": 1, "step": 5, "hub": net.hub, "port": s.port, "ids": [0, 1, 2, 3], "away_steps": 10}]
+    spec = {"team": team, "n": n, "games": games, "seed": seed, "out": str(tmp_path / "sim.json"), "cuts": cuts,
+            "zenoh": {"connect": [ep], "mode": "client", "multicast": False, "config_file": str(conf)}}
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    log = tmp_path / "sim.log"
+    p = s.run([sys.executable, str(Path(__file__).with_name("netns_sim.py")), str(tmp_path / "spec.json")], log)
+    assert wait_exit(p, 240, log) == 0, log.read_text()[-3000:]
+    res = json.loads((tmp_path / "sim.json").read_text())
+    per_game = res["results"][0]["per_game"]
+    assert [g["index"] for g in per_game] == list(range(games))  # every game reported
+    assert all(g["steps"] > 20 for g in per_game[:2])  # both cut games went on past the return
+    agent_cut, sim_cut = res["cuts"]
+    assert agent_cut["ready"] and sim_cut["ready"]  # both came back, heard by every teammate
+    for c in (agent_cut, sim_cut):
+        assert c["detect_s"] is not None and 0.5 * LEASE_MS / 1000 < c["detect_s"] < 3 * LEASE_MS / 1000 + 2
+    ev = {(e["agent"], e["event"], e["game"]): e["step"] for e in res["events"] if e["event"] in ("join", "leave")
+          and e.get("game", -1) >= 0}
+    back3, back_all = ev[(3, "join", 0)], ev[(0, "join", 1)]
+    # the leave is noticed during a step's wait for actions; the next step counts the steps away
+    assert 5 <= ev[(3, "leave", 0)] and ev[(3, "leave", 0)] + 15 <= back3 <= ev[(3, "leave", 0)] + 16
+    for i in range(n):
+        assert 5 <= ev[(i, "leave", 1)] and ev[(i, "join", 1)] == back_all
+        assert ev[(i, "leave", 1)] + 10 <= back_all <= ev[(i, "leave", 1)] + 11
+    phi = np.asarray(res["phi"])  # (T+1, G, N): frame k is the state before step k
+    assert np.all(phi[5:back3 + 1, 0, 3] == phi[5, 0, 3])  # the cut defender held, from the cut to its return
+    assert np.all(phi[5:back_all + 1, 1, :] == phi[5, 1, :])  # with the simulator cut off, every defender held
+    missed = {(e["game"], e["step"]): e["agents"] for e in res["events"] if e["event"] == "no_action"}
+    # an action can miss its deadline only while the cut is not noticed yet; none after the return
+    assert set(missed) <= {(0, k) for k in range(5, ev[(3, "leave", 0)] + 1)} | \
+        {(1, k) for k in range(5, ev[(0, "leave", 1)] + 1)}
+    assert all(a == [3] for (g, _), a in missed.items() if g == 0)
+    for host, q in agents.items():
+        assert wait_exit(q, 30, tmp_path / f"{host}.log") == 0
+    print(f"lease {LEASE_MS} ms: agent cut noticed in {agent_cut['detect_s']} s, back in {agent_cut['return_s']} s; "
+          f"simulator cut noticed in {sim_cut['detect_s']} s, back in {sim_cut['return_s']} s")
