@@ -21,18 +21,29 @@ from trainer.model import ACTIONS, LEVELS, Config, TeamNet, intruder_features
 FORMAT_VERSION = 1
 
 
+class Rho(nn.Module):
+    """Perception, as TeamNet.perceive: rho (K, 2F) and the masked rho_a per intruder (K, M, F)."""
+
+    def __init__(self, net: TeamNet):
+        super().__init__()
+        self.rho_d, self.rho_a = net.rho_d, net.rho_a
+        self.body_frame = net.cfg.body_frame
+
+    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        feats = self.rho_a(intruder_features(own, intr, self.body_frame)) * intr_mask.unsqueeze(-1).float()
+        return torch.cat([self.rho_d(own), feats.sum(-2)], -1), feats
+
+
 class Psi(nn.Module):
     def __init__(self, net: TeamNet):
         super().__init__()
-        self.rho_d, self.rho_a, self.tau, self.msg_bn = net.rho_d, net.rho_a, net.tau, net.msg_bn
-        self.body_frame = net.cfg.body_frame
+        self.rho, self.tau, self.msg_bn = Rho(net), net.tau, net.msg_bn
         self.width = net.cfg.width
         self.exact = net.cfg.bearing == "exact"
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor) -> torch.Tensor:
-        feats = self.rho_a(intruder_features(own, intr, self.body_frame))
-        rho = torch.cat([self.rho_d(own), (feats * intr_mask.unsqueeze(-1).float()).sum(-2)], -1)
-        v = torch.sigmoid(self.msg_bn(self.tau(rho)))
+        v = torch.sigmoid(self.msg_bn(self.tau(self.rho(own, intr, intr_mask)[0])))
         if self.exact:  # byte 0 is the sender's own angle (the oracle protocol of bearing "exact")
             ang = torch.remainder(torch.atan2(own[:, 1], own[:, 0]) / (2 * math.pi), 1.0)
             v = torch.cat([ang.unsqueeze(-1), v[:, 1:]], -1)
@@ -44,8 +55,7 @@ class ScanMu(nn.Module):
 
     def __init__(self, net: TeamNet):
         super().__init__()
-        self.rho_d, self.rho_a, self.scan = net.rho_d, net.rho_a, net.scan
-        self.body_frame = net.cfg.body_frame
+        self.rho, self.scan = Rho(net), net.scan
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                 msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
@@ -53,8 +63,7 @@ class ScanMu(nn.Module):
 
     def logits(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
-        feats = self.rho_a(intruder_features(own, intr, self.body_frame)) * intr_mask.unsqueeze(-1).float()
-        rho = torch.cat([self.rho_d(own), feats.sum(-2)], -1)
+        rho, feats = self.rho(own, intr, intr_mask)
         return self.scan(own, rho, feats, intr, intr_mask, msgs.float() / 255.0, msg_mask)
 
 
@@ -66,8 +75,7 @@ def make_mu(net: TeamNet) -> nn.Module:
 class Mu(nn.Module):
     def __init__(self, net: TeamNet):
         super().__init__()
-        self.rho_d, self.rho_a, self.sigma, self.nu = net.rho_d, net.rho_a, net.sigma, net.nu
-        self.body_frame = net.cfg.body_frame
+        self.rho, self.sigma, self.nu = Rho(net), net.sigma, net.nu
         self.width = net.cfg.width
         self.feat = net.cfg.feat
 
@@ -77,8 +85,7 @@ class Mu(nn.Module):
 
     def logits(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
-        feats = self.rho_a(intruder_features(own, intr, self.body_frame))
-        rho = torch.cat([self.rho_d(own), (feats * intr_mask.unsqueeze(-1).float()).sum(-2)], -1)
+        rho = self.rho(own, intr, intr_mask)[0]
         if self.width == 0:
             heard = torch.zeros(rho.shape[0], self.feat)
         else:
