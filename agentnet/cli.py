@@ -219,7 +219,7 @@ def _progress_bar():
 
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
-            log_level: str) -> dict:
+            log_level: str, secure: Path | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -239,8 +239,8 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     try:
         with bar:
             return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb,
-                          on_start=started)
-    except ModelError as e:
+                          on_start=started, secure=secure)
+    except (ModelError, ValueError) as e:
         _fail(str(e))
     except Interrupted as e:
         _fail(f"interrupted ({e}); every agent process was stopped", 130)
@@ -269,6 +269,9 @@ def launch(
     = None,
     traj: Annotated[Path | None, typer.Option("--traj", help="write the (first run's) trajectory .npz here")] = None,
     connect: Connect = None, zenoh_config: ZConfig = None, log_level: LogLevel = "warning",
+    secure: Annotated[Path | None, typer.Option("--secure", help="a folder made by `agentnet secure init`: TLS with "
+                                                "mutual authentication, user/password and per-agent access control",
+                                                rich_help_panel="Zenoh")] = None,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
@@ -279,7 +282,7 @@ def launch(
     """
     _logging(log_level)
     zopts = _zopts(connect, None, zenoh_config, None, None)
-    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level)
+    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure)
     if traj is not None:
         import numpy as np
 
@@ -374,18 +377,62 @@ def router(
     _logging(log_level)
     from agentnet.zconf import open_session
 
-    zopts = _zopts(connect, list(listen or ["tcp/0.0.0.0:7447"]), zenoh_config, "router", multicast)
+    if not listen and not (zenoh_config and _config_listens(zenoh_config)):
+        listen = ["tcp/0.0.0.0:7447"]
+    zopts = _zopts(connect, list(listen or []), zenoh_config, "router", multicast)
     done = []  # a flag, not an Event: Event.set() in a handler can deadlock with the main thread's wait()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.append(True))
     with open_session(zopts) as z:
-        typer.echo(f"router {z.zid()} listening on {', '.join(zopts.listen)}", err=True)
+        typer.echo(f"router {z.zid()} listening on {', '.join(zopts.listen) or 'the config file endpoints'}",
+                   err=True)
         while not done:
             time.sleep(0.2)
             if parent_pid is not None and os.getppid() != parent_pid:  # its launcher is gone
                 break
     logging.shutdown()
     os._exit(0)
+
+
+def _config_listens(path: Path) -> bool:
+    """Whether a zenoh config file sets listen endpoints of its own (a secured router's)."""
+    import zenoh
+
+    try:
+        return json.loads(zenoh.Config.from_file(str(path)).get_json("listen/endpoints")) not in (None, [], {})
+    except Exception:  # zenoh raises its own error type; a broken file fails later with zenoh's message
+        return False
+
+
+secure_app = typer.Typer(no_args_is_help=True, help="Secured teams: certificates, passwords, access control.")
+app.add_typer(secure_app, name="secure")
+
+
+@secure_app.command("init")
+def secure_init(
+    folder: Annotated[Path, typer.Argument(help="new folder for the CA, keys, certificates and configs")],
+    team: Annotated[str, typer.Option("--team", help="the team's name: the access rules name its keys")],
+    agents: Annotated[int, typer.Option("--agents", help="number of agents (ids 0..N-1)")],
+    router: Annotated[str, typer.Option("--router", help="the router's endpoint, as clients reach it")]
+    = "tls/127.0.0.1:7447",
+    host: Annotated[list[str] | None, typer.Option("--host", help="another name or address of the router's "
+                                                   "machine, for its certificate (repeatable)")] = None,
+) -> None:
+    """Write a CA, one certificate, key and password per role, and one Zenoh config per role:
+    router.json5, simulator.json5, agent-<i>.json5 and monitor.json5 (read-only).
+
+    Use them with `agentnet launch --secure FOLDER`, or by hand with `--zenoh-config FOLDER/<role>.json5`
+    on `agentnet router/run/sim/monitor` (docs/runtime.md, "Secured teams").
+    """
+    from agentnet import secure
+
+    try:
+        m = secure.init(folder, team, agents, router, list(host or []))
+    except ValueError as e:
+        _fail(str(e))
+    typer.echo(f"team {m['team']}: {len(m['roles'])} roles in {folder.resolve()}; the router at {m['router']} "
+               f"(certificate names {', '.join(m['router_names'])})")
+    typer.echo("keys and passwords are in that folder: give each machine only ca.pem and its own role's files")
 
 
 @app.command()

@@ -28,6 +28,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from agentnet.model import load_model
@@ -50,8 +51,9 @@ class AgentProcs:
     """The processes of one launch: the agent processes (each hosting the agents of one group) and the router."""
 
     def __init__(self, model: Path, team: str, zopts: ZenohOptions, logs: Path, log_level: str = "info",
-                 groups: list[list[int]] | None = None):
+                 groups: list[list[int]] | None = None, configs: dict[int, str] | None = None):
         self.model, self.team, self.zopts, self.logs, self.log_level = model, team, zopts, logs, log_level
+        self.configs = configs or {}  # agent id -> its own zenoh config file (a secured team: its identity)
         self.groups = groups or []  # process k hosts the agents groups[k]
         self.procs: dict[int, subprocess.Popen] = {}  # process index -> its process
         self.dead: list[subprocess.Popen] = []
@@ -65,9 +67,10 @@ class AgentProcs:
 
     def start(self, k: int) -> subprocess.Popen:
         ids = self.groups[k]
+        zopts = replace(self.zopts, config_file=self.configs[ids[0]]) if self.configs else self.zopts
         cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", ",".join(map(str, ids)), "--model",
                str(self.model), "--team", self.team, "--parent-pid", str(os.getpid()), "--log-level", self.log_level,
-               *self.zopts.to_args()]
+               *zopts.to_args()]
         out = open(self.logs / (f"agent-{ids[0]}.log" if len(ids) == 1 else f"process-{k}.log"), "ab")
         try:
             p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
@@ -188,30 +191,55 @@ class _Faults:
         svc.record_fault(rec)
 
 
+def secured(sc: Scenario, folder: Path, zopts: ZenohOptions) -> tuple[str, dict[str, str]]:
+    """The team of a `secure init` folder, and the config file of each role; ValueError if the scenario does
+    not fit it (a container's one session has one identity, so a secured team runs one agent per process)."""
+    from agentnet import secure
+
+    m = secure.load(folder)
+    if zopts.config_file:
+        raise ValueError("give --secure or --zenoh-config, not both (the secure folder holds every role's config)")
+    if sc.team is not None and sc.team != m["team"]:
+        raise ValueError(f"the scenario's team {sc.team!r} is not the secured team {m['team']!r}")
+    if sc.n > m["agents"]:
+        raise ValueError(f"{folder} secures agents 0..{m['agents'] - 1}, the scenario needs {sc.n}")
+    if any(len(g) > 1 for g in sc.processes):
+        raise ValueError("a secured team runs one agent per process: each agent has its own certificate and "
+                         "password, and the access rules confine each to its own keys")
+    return m["team"], {r: secure.config_path(folder, r) for r in secure.roles(m["agents"])}
+
+
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
-           on_start=None) -> dict:
+           on_start=None, secure: Path | None = None) -> dict:
     """Run a scenario to the end and return its report: the results dict of DESIGN.md section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
-    `on_start(team, logs)` is called once the router is up."""
+    `on_start(team, logs)` is called once the router is up. `secure`: a folder made by `agentnet secure
+    init`: every link is TLS with the role's certificate and password, and the router enforces the ACL."""
     from agentnet.simulator import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
     model = load_model(sc.model)  # a missing or broken model fails here, before anything starts
     fov = sc.fov or model.fov
     team = sc.team or f"{sc.name}-{os.getpid()}"
+    own_ep = free_tcp_endpoint()
+    conf = {"router": zopts.config_file, "simulator": zopts.config_file}
+    agent_conf: dict[int, str] = {}
+    if secure is not None:
+        team, conf = secured(sc, Path(secure), zopts)
+        agent_conf = {i: conf[f"agent-{i}"] for i in range(sc.n)}
+        own_ep = "tls/" + own_ep[4:]
     logs = Path(logs or tempfile.mkdtemp(prefix=f"agentnet-{sc.name}-"))
     logs.mkdir(parents=True, exist_ok=True)
-    own_ep = free_tcp_endpoint()
     # The simulator and the agents are clients of the launcher's router; the user's endpoints and config
     # file go to the router (to reach other machines) and the config file to every session.
-    client = ZenohOptions(connect=[own_ep], config_file=zopts.config_file, mode="client", multicast=False)
+    client = ZenohOptions(connect=[own_ep], config_file=conf["simulator"], mode="client", multicast=False)
     router_cmd = [sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep, "--parent-pid", str(os.getpid()),
                   *[a for e in list(zopts.listen) + list(monitor or []) for a in ("--listen", e)],
                   *[a for e in zopts.connect for a in ("--connect", e)],
-                  *(["--zenoh-config", zopts.config_file] if zopts.config_file else [])]
+                  *(["--zenoh-config", conf["router"]] if conf["router"] else [])]
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # this process's zenoh, if not started yet, and children
-    procs = AgentProcs(sc.model, team, client, logs, log_level, sc.processes)
+    procs = AgentProcs(sc.model, team, client, logs, log_level, sc.processes, agent_conf)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -267,6 +295,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                                                     "runs": runs}
     report["scenario"] = sc.to_dict()
     report["team"] = team
+    report["secure"] = secure is not None
     report["logs"] = str(logs)
     report["wall_s"] = round(time.monotonic() - t0, 2)
     report["agent_exit_codes"] = {str(i): c for i, c in codes.items()}
