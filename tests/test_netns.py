@@ -179,3 +179,28 @@ def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_
         assert wait_exit(q, 30, tmp_path / f"{host}.log") == 0
     print(f"lease {LEASE_MS} ms: agent cut noticed in {agent_cut['detect_s']} s, back in {agent_cut['return_s']} s; "
           f"simulator cut noticed in {sim_cut['detect_s']} s, back in {sim_cut['return_s']} s")
+
+
+def test_secured_team_across_hosts(net, tiny_model, team, tmp_path):
+    """docs/runtime.md's steps for real machines: `secure init --router tls/<router host>:7447`, then each
+    host runs its role with its own config and no other Zenoh flag."""
+    from agentnet import secure
+
+    n, games, seed = 3, 2, 4
+    r = net.host("r")
+    for h in ("s", "a1", "a2", "a3"):
+        net.host(h)
+    d = tmp_path / "team"
+    secure.init(d, team, n, f"tls/{r.addr}:7447")
+    r.run([*CLI, "router", "--zenoh-config", str(d / "router.json5")], tmp_path / "router.log")
+    end = time.monotonic() + 30
+    while "listening on" not in (tmp_path / "router.log").read_text():
+        assert time.monotonic() < end, (tmp_path / "router.log").read_text()
+        time.sleep(0.05)
+    agents = {f"a{i + 1}": net.hosts[f"a{i + 1}"].run(
+        [*CLI, "run", "--id", str(i), "--model", str(tiny_model), "--team", team, "--zenoh-config",
+         str(d / f"agent-{i}.json5")], tmp_path / f"a{i + 1}.log") for i in range(n)}
+    res = play_sim(net, team, tmp_path, ["--zenoh-config", str(d / "simulator.json5")], n, games, seed)
+    same_games_as_eval(res, tiny_model, n, games, seed)
+    for host, p in agents.items():
+        assert wait_exit(p, 30, tmp_path / f"{host}.log") == 0

@@ -199,6 +199,8 @@ def test_agent_cannot_speak_for_another(secured):
     assert att.marked.get("spoof", 0) == 0
     a5 = rep["agents"]["5"]
     assert a5["drops"] == {} and a5["sent"] > 0  # agent 5's own traffic went on, untouched
+    # the token alive/5 that agent 3 tried to hold never showed: agent 5 joined once and never left
+    assert [e["event"] for e in rep["events"] if e.get("agent") == 5] == ["join"]
     assert rep["agent_exit_codes"] == {str(i): 0 for i in range(N)}
 
 
