@@ -21,6 +21,8 @@ import pytest
 from sim.rollout import rollout
 
 CLI = [sys.executable, "-m", "agentnet.cli"]
+# agents and routers exit by themselves if this test process dies (ip netns exec execs: we are their parent)
+PARENT = ["--parent-pid", str(os.getpid())]
 WHY = netns.unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"no network namespaces here: {WHY}")
 
@@ -44,7 +46,7 @@ def wait_exit(p: subprocess.Popen, timeout: float, log: Path) -> int:
 def start_router(h: netns.Host, tmp: Path, *flags: str) -> str:
     """A router on host h, port 7447; returns its endpoint once it listens (clients give up at once otherwise)."""
     ep, log = f"tcp/{h.addr}:7447", tmp / "router.log"
-    p = h.run([*CLI, "router", "--listen", ep, *flags], log)
+    p = h.run([*CLI, "router", "--listen", ep, *PARENT, *flags], log)
     end = time.monotonic() + 30
     while "listening on" not in log.read_text():
         assert p.poll() is None and time.monotonic() < end, log.read_text()
@@ -56,7 +58,7 @@ def start_agents(net: netns.Net, model: Path, team: str, tmp: Path, zflags: list
     procs = {}
     for host, ids in SPREAD.items():
         h = net.hosts[host]
-        procs[host] = h.run([*CLI, "run", "--id", ids, "--model", str(model), "--team", team, *zflags],
+        procs[host] = h.run([*CLI, "run", "--id", ids, "--model", str(model), "--team", team, *PARENT, *zflags],
                             tmp / f"{host}.log")
     return procs
 
@@ -192,13 +194,13 @@ def test_secured_team_across_hosts(net, tiny_model, team, tmp_path):
         net.host(h)
     d = tmp_path / "team"
     secure.init(d, team, n, f"tls/{r.addr}:7447")
-    r.run([*CLI, "router", "--zenoh-config", str(d / "router.json5")], tmp_path / "router.log")
+    r.run([*CLI, "router", "--zenoh-config", str(d / "router.json5"), *PARENT], tmp_path / "router.log")
     end = time.monotonic() + 30
     while "listening on" not in (tmp_path / "router.log").read_text():
         assert time.monotonic() < end, (tmp_path / "router.log").read_text()
         time.sleep(0.05)
     agents = {f"a{i + 1}": net.hosts[f"a{i + 1}"].run(
-        [*CLI, "run", "--id", str(i), "--model", str(tiny_model), "--team", team, "--zenoh-config",
+        [*CLI, "run", "--id", str(i), "--model", str(tiny_model), "--team", team, *PARENT, "--zenoh-config",
          str(d / f"agent-{i}.json5")], tmp_path / f"a{i + 1}.log") for i in range(n)}
     res = play_sim(net, team, tmp_path, ["--zenoh-config", str(d / "simulator.json5")], n, games, seed)
     same_games_as_eval(res, tiny_model, n, games, seed)
