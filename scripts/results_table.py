@@ -4,6 +4,7 @@ and docs/expert_captures.json (`python -m sim.demo`). The tables in README.md an
     python scripts/results_table.py                  # every table
     python scripts/results_table.py headline drop    # the named ones
     python scripts/results_table.py --check          # README.md and docs/*.md hold exactly these tables
+    python scripts/results_table.py --write          # rewrite the marked tables that differ
 
 In a page, a generated table starts on the line after `<!-- results_table.py NAME -->`. --check
 regenerates every such table from the files and exits 1, printing the table it expected, when a page
@@ -301,34 +302,46 @@ def pages() -> list[Path]:
     return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
-def check() -> int:
+def check(write: bool = False) -> int:
+    """Compare every marked table with what results/ gives; with write, rewrite those that differ."""
     bad = 0
     for page in pages():
         lines = page.read_text().splitlines()
-        for i, line in enumerate(lines):
+        changed = False
+        i = 0
+        while i < len(lines):
+            line = lines[i]
+            i += 1
             if not line.startswith(MARK):
                 continue
             name = line[len(MARK):].split()[0]
-            where = f"{page.relative_to(ROOT)}:{i + 1}"
+            where = f"{page.relative_to(ROOT)}:{i}"
             if name not in TABLES:
                 print(f"{where}: unknown table {name!r} (known: {', '.join(TABLES)})")
                 bad += 1
                 continue
-            j = i + 1
+            j = i
             while j < len(lines) and lines[j].startswith("|"):
                 j += 1
             want = TABLES[name]()
-            if lines[i + 1:j] != want:
-                print(f"{where}: table {name!r} is not what results/ gives; expected:\n" + "\n".join(want) + "\n")
-                bad += 1
+            if lines[i:j] != want:
+                if write:
+                    lines[i:j] = want
+                    changed = True
+                    print(f"{where}: table {name!r} rewritten")
+                else:
+                    print(f"{where}: table {name!r} is not what results/ gives; expected:\n" + "\n".join(want) + "\n")
+                    bad += 1
+        if changed:
+            page.write_text("\n".join(lines) + "\n")
     print(f"FAIL: {bad} table(s) differ" if bad else "ok: every marked table matches results/")
     return 1 if bad else 0
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    if args == ["--check"]:
-        sys.exit(check())
+    if args in (["--check"], ["--write"]):
+        sys.exit(check(write=args == ["--write"]))
     unknown = [a for a in args if a not in TABLES]
     if unknown:
         sys.exit(f"unknown table(s) {unknown}; known: {', '.join(TABLES)}, or --check")
