@@ -29,7 +29,6 @@ from pathlib import Path
 
 from agentnet import wire
 
-ROLES_FIXED = ("router", "simulator", "monitor")
 DEFAULT_ROUTER = "tls/127.0.0.1:7447"
 MANIFEST = "team.json"
 VALID_DAYS = 365
