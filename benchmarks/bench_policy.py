@@ -1,7 +1,7 @@
 """Cost of one agent's psi + mu call, TorchScript, one thread: each architecture in the same run.
 
     python benchmarks/bench_policy.py [--models models/fov360-w1 models/fov360-w1-deepsets] [--n 15]
-    python benchmarks/bench_policy.py --fresh   # untrained networks at the default sizes of each arch
+    python benchmarks/bench_policy.py --fresh   # untrained networks of each arch and scan core
 
 One agent at n vs n: it sees n intruders (360 deg) and hears n messages, its own included. Rounds
 alternate between the candidates so a busy machine slows them alike; prints medians and each
@@ -46,21 +46,25 @@ def call_us(m, args, calls: int) -> float:
     return (time.perf_counter() - t) / calls * 1e6
 
 
+FRESH = {"deepsets": {}, "halves": dict(arch="scan"), "halves-context3": dict(arch="scan", scan_context=3),
+         "mingru-2": dict(arch="scan", scan_core="mingru", scan_layers=2),
+         "bigru-2": dict(arch="scan", scan_core="bigru", scan_layers=2)}
+
+
 def fresh_models(out: Path) -> list[Path]:
+    """Untrained networks of every scan core at the default sizes (the cost does not depend on the weights)."""
     from trainer.export import export_model
     from trainer.model import Config, TeamNet
 
-    paths = []
-    for name, cfg in (("deepsets", Config()), ("scan", Config(arch="scan"))):
-        paths.append(export_model(TeamNet(cfg), out / name))
-    return paths
+    return [export_model(TeamNet(Config(**opts)), out / name) for name, opts in FRESH.items()]
 
 
 def core(manifest: dict) -> str:
     net = manifest.get("network", {})
     if manifest.get("arch", "deepsets") != "scan":
         return "deepsets"
-    return f"scan {net.get('scan_core', 'halves')} {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}"
+    ctx = f" + context {net['scan_context']}" if net.get("scan_context") else ""
+    return f"scan {net.get('scan_core', 'halves')} {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}{ctx}"
 
 
 def main() -> None:
@@ -88,7 +92,7 @@ def main() -> None:
                "loadavg_1m": os.getloadavg()[0], "torch": torch.__version__}
     print(json.dumps({"n": a.n, "threads": 1, "rounds": a.rounds, "calls_per_round": a.calls, "machine": machine,
                       "results": [
-        {"model": str(p), "arch": m.manifest.get("arch", "deepsets"), "core": core(m.manifest),
+        {"model": p.name if a.fresh else str(p), "arch": m.manifest.get("arch", "deepsets"), "core": core(m.manifest),
          "psi_mu_us_median": round(statistics.median(t), 1),
          "min": round(min(t), 1), "max": round(max(t), 1), "ratio_to_first": round(statistics.median(t) / base, 2)}
         for p, m, t in zip(paths, models, times, strict=True)]}, indent=2))

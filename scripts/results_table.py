@@ -244,6 +244,37 @@ def policy_cost() -> list[str]:
     return out
 
 
+def cores() -> list[str]:
+    """The scan cores side by side: per-step fit with exact teammate angles (results/fit_cores.json, and the
+    shipped core's results/fit_scan-exact.json) and the cost of one psi + mu call (results/bench_cores.json)."""
+    fits: dict[str, dict] = {}
+    for r in (load("fit_cores") or {}).get("runs", []):
+        fits[f"{r['core']}-{r['scan_layers']}" + (f"-context{r['scan_context']}" if r["scan_context"] else "")] = r
+    shipped = load("fit_scan-exact")
+    if shipped:
+        fits["bigru-2"] = shipped
+    cost = {r["model"]: r for r in (load("bench_cores") or {}).get("results", [])}
+    names = [("halves-1", "halves", "halves: two GRU sweeps that end at the agent, 1 layer"),
+             ("halves-1-context2", "halves-context2", "halves + 2 neighbour layers (+-1, +-2) before it"),
+             ("halves-1-context3", "halves-context3", "halves + 3 neighbour layers (+-1, +-2, +-4) before it"),
+             ("mingru-2", "mingru-2", "mingru: 2 bidirectional minGRU layers, no step loop"),
+             ("mingru-3", "mingru-3", "mingru, 3 layers"),
+             ("bigru-2", "bigru-2", "bigru: 2 bidirectional GRU layers (the shipped core)")]
+    out = head(["core (d = 64)", "fit, 500 steps: n = 3 / 6 / 9", "1,000 steps", "psi + mu, µs", "x Deep-Sets"], 4)
+    base = cost.get("deepsets")
+    if base:
+        out.append(row(["deepsets (the paper's network)", "", "", f"{base['psi_mu_us_median']:.0f}", "1.00"]))
+    for key, bench, what in names:
+        f, c = fits.get(key), cost.get(bench)
+        if not f and not c:
+            continue
+        at = {x["step"]: x["agreement"] for x in f["curve"]} if f else {}
+        cells = [" / ".join(f"{at[s][k]:.3f}" for k in "369") if s in at else "" for s in (500, 1000)]
+        out.append(row([what] + cells + ([f"{c['psi_mu_us_median']:.0f}", f"{c['ratio_to_first']:.2f}"] if c
+                                         else ["", ""])))
+    return out
+
+
 SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets")
 
 
@@ -294,7 +325,7 @@ def baselines() -> list[str]:
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
-          "policy-cost": policy_cost, "probes": probes,
+          "policy-cost": policy_cost, "cores": cores, "probes": probes,
           "variants": variants, "baselines": baselines}
 
 

@@ -5,7 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
-recipe="--arch scan --bearing-loss 1.0 --iters 5000 --dagger 3 --seed 1 --probe-every 2500 --no-progress"
+recipe="--arch scan --scan-core bigru --scan-layers 2 --bearing-loss 1.0 --iters 5000 --dagger 2 --seed 1 --probe-every 2500"
+recipe="$recipe --no-progress"
 one() {  # name, extra flags
   [ -f "runs/$1/manifest.json" ] || $T train $recipe $2 --out "runs/$1" > "runs/$1.out" 2>&1
 }
