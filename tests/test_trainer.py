@@ -13,7 +13,7 @@ from sim.observe import observe
 from trainer.data import label, random_states
 from trainer.evaluate import evaluate, parse_sizes, team_policy
 from trainer.export import Psi, export_model, make_mu
-from trainer.model import Config, TeamNet
+from trainer.model import BiGRU, Config, TeamNet
 from trainer.train import TrainConfig, train
 
 TINY = dict(hidden=12, feat=12, layers=2)
@@ -72,6 +72,17 @@ def test_mu_ignores_padded_and_masked_slots(net):
     rewritten = torch.where(mm.unsqueeze(-1), msgs, torch.randint_like(msgs, 0, 256))
     intr2 = torch.where(seen.unsqueeze(-1), intr, torch.randn_like(intr))
     assert torch.allclose(ref, logits(own, intr2, seen, rewritten, mm), atol=1e-5)
+
+
+def test_bigru_inference_loop_is_nn_gru():
+    """BiGRU runs nn.GRU in training and its own loop (both directions per step) in eval: the same numbers."""
+    torch.manual_seed(3)
+    core = BiGRU(8, 2)
+    me, x, b = torch.randn(5, 8), torch.randn(5, 7, 8), torch.rand(5, 7) * 6 - 3
+    ok = torch.rand(5, 7) > 0.3
+    train_out = core.train()(me, x, b, ok)
+    assert torch.allclose(train_out, core.eval()(me, x, b, ok), atol=1e-5)
+    assert torch.allclose(train_out, torch.jit.script(core.eval())(me, x, b, ok), atol=1e-5)
 
 
 def test_team_network_equivariant_in_agents(net):

@@ -176,9 +176,52 @@ class BiGRU(nn.Module):
 
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
         h, on, at = bearing_order(me, x, b, ok)
-        for gru in self.grus:
-            h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
-        return h[torch.arange(x.shape[0], device=x.device), at]
+        K = x.shape[0]
+        if self.training:
+            for gru in self.grus:
+                h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
+            return h[torch.arange(K, device=x.device), at]
+        # Inference, the same numbers for less time: both directions in one step loop, and in the last
+        # layer only the steps that lead to the agent (each direction stops there).
+        last = len(self.grus) - 1
+        for i, gru in enumerate(self.grus):
+            wi = torch.stack([gru.weight_ih_l0, gru.weight_ih_l0_reverse])  # (2, 3d, in)
+            wh = torch.stack([gru.weight_hh_l0, gru.weight_hh_l0_reverse])  # (2, 3d, d)
+            if i < last:
+                hs = gru_steps(torch.stack([h, torch.flip(h, [1])]), wi, wh)  # (2, K, T, d)
+                h = torch.cat([hs[0], torch.flip(hs[1], [1])], -1) * on
+            else:
+                T = h.shape[1]
+                L = int(torch.maximum(at + 1, T - at).max())  # the longer way to the agent
+                j = torch.arange(L, device=x.device).unsqueeze(0)
+                idx = torch.stack([at.unsqueeze(1) - (L - 1) + j, at.unsqueeze(1) + (L - 1) - j])  # (2, K, L)
+                valid = ((idx >= 0) & (idx < T)).unsqueeze(-1).to(h.dtype)
+                seqs = torch.gather(h.unsqueeze(0).expand(2, -1, -1, -1), 2,
+                                    idx.clamp(0, T - 1).unsqueeze(-1).expand(-1, -1, -1, h.shape[-1])) * valid
+                hs = gru_steps(seqs, wi, wh, every=False)  # each way ends at the agent; zeros in front stay zero
+                return torch.cat([hs[0], hs[1]], -1)
+        return h[torch.arange(K, device=x.device), at]
+
+
+def gru_steps(xs: torch.Tensor, wi: torch.Tensor, wh: torch.Tensor, every: bool = True) -> torch.Tensor:
+    """Two bias-free GRUs, as nn.GRU computes them, stepped together: xs (2, K, T, in), weights (2, 3d, in)
+    and (2, 3d, d) as nn.GRU holds them (gates r, z, n) -> every state (2, K, T, d), from a zero start,
+    or (every=False) the last (2, K, d)."""
+    _, K, T, _ = xs.shape
+    d = wh.shape[2]
+    gi = torch.matmul(xs, wi.transpose(1, 2).unsqueeze(1))  # (2, K, T, 3d), all input terms at once
+    gi_rz, gi_n = gi[..., : 2 * d], gi[..., 2 * d:]
+    wht = wh.transpose(1, 2)  # (2, d, 3d)
+    h = xs.new_zeros(2, K, d)
+    out: list[torch.Tensor] = []
+    for t in range(T):  # few ops per step: at small batches their count is the cost
+        gh = torch.bmm(h, wht).split([2 * d, d], -1)  # (2, K, 2d), (2, K, d)
+        r, z = torch.sigmoid(gi_rz[:, :, t] + gh[0]).chunk(2, -1)
+        n = torch.tanh(torch.addcmul(gi_n[:, :, t], r, gh[1]))
+        h = torch.lerp(n, h, z)  # (1 - z) n + z h
+        if every:
+            out.append(h)
+    return torch.stack(out, 2) if every else h
 
 
 class MinLayer(nn.Module):
