@@ -177,12 +177,13 @@ class BiGRU(nn.Module):
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
         h, on, at = bearing_order(me, x, b, ok)
         K = x.shape[0]
-        if self.training:
+        if self.training or K > 64:
             for gru in self.grus:
                 h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
             return h[torch.arange(K, device=x.device), at]
-        # Inference, the same numbers for less time: both directions in one step loop, and in the last
-        # layer only the steps that lead to the agent (each direction stops there).
+        # Inference for a few agents (a robot, a container), the same numbers for less time: both directions
+        # in one step loop, and in the last layer only the steps that lead to the agent (each direction
+        # stops there). At small batches the count of operations is the cost; at large ones, nn.GRU wins.
         last = len(self.grus) - 1
         for i, gru in enumerate(self.grus):
             wi = torch.stack([gru.weight_ih_l0, gru.weight_ih_l0_reverse])  # (2, 3d, in)
@@ -207,9 +208,9 @@ def gru_steps(xs: torch.Tensor, wi: torch.Tensor, wh: torch.Tensor, every: bool 
     """Two bias-free GRUs, as nn.GRU computes them, stepped together: xs (2, K, T, in), weights (2, 3d, in)
     and (2, 3d, d) as nn.GRU holds them (gates r, z, n) -> every state (2, K, T, d), from a zero start,
     or (every=False) the last (2, K, d)."""
-    _, K, T, _ = xs.shape
+    _, K, T, i = xs.shape
     d = wh.shape[2]
-    gi = torch.matmul(xs, wi.transpose(1, 2).unsqueeze(1))  # (2, K, T, 3d), all input terms at once
+    gi = torch.bmm(xs.reshape(2, K * T, i), wi.transpose(1, 2)).reshape(2, K, T, 3 * d)  # all input terms at once
     gi_rz, gi_n = gi[..., : 2 * d], gi[..., 2 * d:]
     wht = wh.transpose(1, 2)  # (2, d, 3d)
     h = xs.new_zeros(2, K, d)
