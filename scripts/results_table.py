@@ -93,6 +93,7 @@ FIT = [("learned", "deepsets, learned 1-byte message (the paper's network)"),
        ("scan-exact", "scan, teammate bearings exact (message byte 0 = the sender's angle)"),
        ("scan-unshaped", "scan, learned 1-byte message, nothing shapes it"),
        ("scan", "scan, learned 1-byte message + training-only bearing loss (the shipped recipe)")]
+# The FIT scan rows use the shipped core (scripts/fit_scan.sh); the other cores are in results/fit_cores.json.
 
 
 def fit() -> list[str]:
@@ -113,7 +114,8 @@ def fit() -> list[str]:
 
 # results file, what the step is
 STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, 15,001 steps (`fov360-w1-deepsets`), clean links"),
-         ("sizes_fov360-w1", "scan + bearing loss + DAgger, 5,000 steps (`fov360-w1`), clean links"),
+         ("sizes_fov360-w1", "scan (2-layer bidirectional GRU) + bearing loss + 2 DAgger rounds, 5,000 steps "
+                             "(`fov360-w1`), clean links"),
          ("dropcheck_fov360-w1_0.3", "the same scan model at 30 % message drop"),
          ("dropcheck_fov360-w1-drop30_0.3", "+ comm-dropout 0.3 in training (`fov360-w1-drop30`), at 30 % drop")]
 
@@ -293,14 +295,20 @@ def shipped() -> list[str]:
     return out
 
 
+# Runs kept for the ablation (their manifests, copied into results/): name, what differs from the shipped recipe
+RUNS = [("run_halves-360_nodagger", "360°, w = 1, one-layer `halves` core, no DAgger, 2,500 steps"),
+        ("run_bigru2-360_nodagger", "360°, w = 1, shipped core (2-layer `bigru`), no DAgger, 2,500 steps")]
+
+
 def probes() -> list[str]:
     """The closed-loop probes logged during training (60 paired games per size, seed 777), from the manifests."""
     out = head(["model", "step", "n = 3", "n = 6", "n = 9", "n = 15"], 5)
-    for m in SHIPPED:
-        f = ROOT / "models" / m / "manifest.json"
+    mans = [(f"`{m}`", ROOT / "models" / m / "manifest.json") for m in SHIPPED]
+    mans += [(what, folder / f"{f}.json") for f, what in RUNS]
+    for name, f in mans:
         if f.exists():
             for p in json.loads(f.read_text()).get("evaluation", {}).get("probes", []):
-                out.append(row([f"`{m}`", f"{p['it']:,}"] + [f"{p['ratio'][k]:.3f}" for k in ("3", "6", "9", "15")]))
+                out.append(row([name, f"{p['it']:,}"] + [f"{p['ratio'][k]:.3f}" for k in ("3", "6", "9", "15")]))
     return out
 
 
