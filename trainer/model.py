@@ -13,6 +13,8 @@ arch "scan" keeps rho, tau and the message, but one sum cannot turn the set into
     logit = nu([rho, biGRU(seq) at the agent's own place])
 On the circle each intruder is beaten by the defenders in an arc around it, and maximum matching of
 points to arcs is a sweep in angular order; a recurrence over that order can carry the sweep.
+The scan is one of three cores: BiGRU (shipped), Halves (one layer, cheaper) and MinGRU (no step loop),
+optionally after Context layers that mix neighbours in bearing order.
 
 The team network runs psi/mu for every agent at once; comm-dropout drops each received message
 (not the agent's own) with probability p.
@@ -166,8 +168,8 @@ class Halves(nn.Module):
 
 class BiGRU(nn.Module):
     """Stacked bidirectional GRUs over the whole bearing order, masked between layers, read out at the
-    agent: every layer after the first sees each item's context on both sides. About L recurrent steps
-    per layer and direction, so several times the cost of Halves per call."""
+    agent: every layer after the first sees each item's context on both sides (the shipped core, two
+    layers). Its cost is the recurrent steps: about L per layer, against L/2 for Halves."""
 
     def __init__(self, d: int, layers: int):
         super().__init__()
