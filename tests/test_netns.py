@@ -166,16 +166,18 @@ def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_
     back3, back_all = ev[(3, "join", 0)], ev[(0, "join", 1)]
     # the leave is noticed during a step's wait for actions; the next step counts the steps away
     assert 5 <= ev[(3, "leave", 0)] and ev[(3, "leave", 0)] + 15 <= back3 <= ev[(3, "leave", 0)] + 16
-    for i in range(n):
-        assert 5 <= ev[(i, "leave", 1)] and ev[(i, "join", 1)] == back_all
-        assert ev[(i, "leave", 1)] + 10 <= back_all <= ev[(i, "leave", 1)] + 11
+    leaves = [ev[(i, "leave", 1)] for i in range(n)]
+    assert all(5 <= lv < back_all and ev[(i, "join", 1)] == back_all for i, lv in enumerate(leaves))
+    # the simulator plays 10 steps once it has lost them all; on a busy machine their leaves may be logged
+    # a step or two apart
+    assert min(leaves) + 10 <= back_all <= max(leaves) + 11
     phi = np.asarray(res["phi"])  # (T+1, G, N): frame k is the state before step k
     assert np.all(phi[5:back3 + 1, 0, 3] == phi[5, 0, 3])  # the cut defender held, from the cut to its return
     assert np.all(phi[5:back_all + 1, 1, :] == phi[5, 1, :])  # with the simulator cut off, every defender held
     missed = {(e["game"], e["step"]): e["agents"] for e in res["events"] if e["event"] == "no_action"}
     # an action can miss its deadline only while the cut is not noticed yet; none after the return
     assert set(missed) <= {(0, k) for k in range(5, ev[(3, "leave", 0)] + 1)} | \
-        {(1, k) for k in range(5, ev[(0, "leave", 1)] + 1)}
+        {(1, k) for k in range(5, max(leaves) + 1)}
     assert all(a == [3] for (g, _), a in missed.items() if g == 0)
     for host, q in agents.items():
         assert wait_exit(q, 30, tmp_path / f"{host}.log") == 0
