@@ -86,8 +86,13 @@ def eval_(
     drop: float = typer.Option(0.0, help="Probability that a teammate's message is lost, per receiver."),
     json_path: Path = typer.Option(None, "--json", help="Write the results JSON here."),
     plot: Path = typer.Option(None, help="Write a captures-vs-size plot here."),
+    threads: int = typer.Option(1, help="Torch threads. The calls are small: one thread is fastest, and "
+                                "more than the free cores makes them spin."),
 ):
     """Closed-loop games to the end, the policy and the expert on the same seeded games."""
+    import torch
+
+    torch.set_num_threads(max(1, threads))
     from rich.console import Console
     from rich.progress import track
     from rich.table import Table
