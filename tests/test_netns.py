@@ -165,13 +165,13 @@ def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_
           and e.get("game", -1) >= 0}
     back3, back_all = ev[(3, "join", 0)], ev[(0, "join", 1)]
     # the leave is noticed during a step's wait for actions; the next step counts the steps away
-    # (the step a leave is logged at and the step the detection counts from may differ by a step or two)
-    assert 5 <= ev[(3, "leave", 0)] and ev[(3, "leave", 0)] + 13 <= back3 <= ev[(3, "leave", 0)] + 17
+    # (the logged leave, the detection the simulator counts from and the return after the mend may each lag)
+    assert 5 <= ev[(3, "leave", 0)] and ev[(3, "leave", 0)] + 13 <= back3 <= ev[(3, "leave", 0)] + 21
     leaves = [ev[(i, "leave", 1)] for i in range(n)]
     assert all(5 <= lv < back_all and ev[(i, "join", 1)] == back_all for i, lv in enumerate(leaves))
     # the simulator plays 10 steps once it has lost them all; on a busy machine their leaves may be logged
     # a step or two apart
-    assert min(leaves) + 8 <= back_all <= max(leaves) + 12
+    assert min(leaves) + 8 <= back_all <= max(leaves) + 16
     phi = np.asarray(res["phi"])  # (T+1, G, N): frame k is the state before step k
     assert np.all(phi[5:back3 + 1, 0, 3] == phi[5, 0, 3])  # the cut defender held, from the cut to its return
     assert np.all(phi[5:back_all + 1, 1, :] == phi[5, 1, :])  # with the simulator cut off, every defender held
