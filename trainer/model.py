@@ -214,14 +214,13 @@ def gru_steps(xs: torch.Tensor, wi: torch.Tensor, wh: torch.Tensor, every: bool 
     _, K, T, i = xs.shape
     d = wh.shape[2]
     gi = torch.bmm(xs.reshape(2, K * T, i), wi.transpose(1, 2)).reshape(2, K, T, 3 * d)  # all input terms at once
-    gi_rz, gi_n = gi[..., : 2 * d], gi[..., 2 * d:]
-    wht = wh.transpose(1, 2)  # (2, d, 3d)
+    gi_rz, gi_n = gi[..., : 2 * d].unbind(2), gi[..., 2 * d:].unbind(2)  # per step, sliced once, not T times
+    wh_rz, wh_n = wh[:, : 2 * d].transpose(1, 2), wh[:, 2 * d:].transpose(1, 2)  # (2, d, 2d), (2, d, d)
     h = xs.new_zeros(2, K, d)
     out: list[torch.Tensor] = []
     for t in range(T):  # few ops per step: at small batches their count is the cost
-        gh = torch.bmm(h, wht).split([2 * d, d], -1)  # (2, K, 2d), (2, K, d)
-        r, z = torch.sigmoid(gi_rz[:, :, t] + gh[0]).chunk(2, -1)
-        n = torch.tanh(torch.addcmul(gi_n[:, :, t], r, gh[1]))
+        r, z = torch.sigmoid(torch.baddbmm(gi_rz[t], h, wh_rz)).chunk(2, -1)  # (2, K, d) each
+        n = torch.tanh(torch.addcmul(gi_n[t], r, torch.bmm(h, wh_n)))
         h = torch.lerp(n, h, z)  # (1 - z) n + z h
         if every:
             out.append(h)
