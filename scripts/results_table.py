@@ -114,8 +114,9 @@ def fit() -> list[str]:
 
 # results file, what the step is
 STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, 15,001 steps (`fov360-w1-deepsets`), clean links"),
-         ("sizes_fov360-w1", "scan (2-layer bidirectional GRU) + bearing loss + 2 DAgger rounds, 5,000 steps "
-                             "(`fov360-w1`), clean links"),
+         ("exp_scan5000_fov360-w1", "scan (2-layer bidirectional GRU) + bearing loss + 2 DAgger rounds, 5,000 "
+                                    "steps (the same recipe stopped short), clean links"),
+         ("sizes_fov360-w1", "the same for 6,800 steps (`fov360-w1`), clean links"),
          ("dropcheck_fov360-w1_0.3", "the same scan model at 30 % message drop"),
          ("dropcheck_fov360-w1-drop30_0.3", "+ comm-dropout 0.3 in training (`fov360-w1-drop30`), at 30 % drop")]
 
