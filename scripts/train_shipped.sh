@@ -11,7 +11,7 @@ one() {  # name, extra flags
   [ -f "runs/$1/manifest.json" ] || $T train $recipe $2 --out "runs/$1" > "runs/$1.out" 2>&1
 }
 mkdir -p runs
-# 6,800 steps is about 57 minutes of one core, inside the 60-minute budget. fov180-w2 met its floors at
+# 6,800 steps took about 54 minutes of one core, inside the 60-minute budget. fov180-w2 met its floors at
 # 5,000 and ships from that run.
 one fov360-w1 "--iters 6800 --probe-every 3400 --fov 360 --width 1" &
 one fov180-w2 "--iters 5000 --probe-every 2500 --fov 180 --width 2" &

@@ -125,14 +125,15 @@ def min_gru(k: torch.Tensor, v: torch.Tensor, on: torch.Tensor, heads: int) -> t
 
 def bearing_order(me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor):
     """The agent (K, d) and its items x (K, I, d) at bearings b (K, I), present where ok, as one sequence in
-    bearing order (absent items in front) -> seq (K, I + 1, d), present (K, I + 1, 1), order (K, I + 1)."""
+    bearing order (absent items in front) -> seq (K, I + 1, d), present (K, I + 1, 1), order (K, I + 1) and
+    the agent's place in it (K,)."""
     K = x.shape[0]
     seq = torch.cat([me.unsqueeze(1), x], 1)  # the agent is slot 0, at bearing 0
     key = torch.where(ok, b, torch.full_like(b, -10.0))
     order = torch.sort(torch.cat([key.new_zeros(K, 1), key], 1), 1)[1]  # (K, I + 1)
     on = torch.gather(torch.cat([ok.new_ones(K, 1), ok], 1), 1, order).unsqueeze(-1).to(x.dtype)
     seq = torch.gather(seq, 1, order.unsqueeze(-1).expand(-1, -1, seq.shape[-1])) * on
-    return seq, on, order
+    return seq, on, order, torch.argmax((order == 0).to(torch.int32), 1)
 
 
 class Halves(nn.Module):
@@ -177,8 +178,7 @@ class BiGRU(nn.Module):
                                    for i in range(layers)])
 
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
-        h, on, order = bearing_order(me, x, b, ok)
-        at = torch.argmax((order == 0).to(torch.int32), 1)  # the agent's place
+        h, on, _, at = bearing_order(me, x, b, ok)
         K = x.shape[0]
         if self.training or K > 64:
             for gru in self.grus:
@@ -252,8 +252,7 @@ class MinGRU(nn.Module):
         self.layers = nn.ModuleList([MinLayer(d, heads) for _ in range(layers)])
 
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
-        h, on, order = bearing_order(me, x, b, ok)
-        at = torch.argmax((order == 0).to(torch.int32), 1)  # the agent's place
+        h, on, _, at = bearing_order(me, x, b, ok)
         on = on.squeeze(-1)
         both = h.new_zeros(h.shape[0], h.shape[1], 2 * h.shape[2])
         for layer in self.layers:
@@ -272,7 +271,7 @@ class Context(nn.Module):
 
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor):
         """me (K, d), x (K, I, d), b, ok (K, I) -> me, x with context, in their own order."""
-        h, on, order = bearing_order(me, x, b, ok)  # (K, T, d), present items are the last n of T
+        h, on, order, _ = bearing_order(me, x, b, ok)  # (K, T, d), present items are the last n of T
         K, T, d = h.shape
         n = on.squeeze(-1).sum(1, keepdim=True).long()  # (K, 1) present, the agent included
         first = T - n
