@@ -5,6 +5,6 @@ ev() {  # json name, then trainer eval arguments
   local out=results/$1.json; shift
   [ -f "$out" ] || $T eval "$@" --seed 2026 --json "$out" > "${out%.json}.txt"
 }
-slot() {  # wait until fewer than 2 background jobs run (the machine has 2 cores)
-  while [ "$(jobs -rp | wc -l)" -ge 2 ]; do wait -n; done
+slot() {  # wait until fewer than $JOBS (default 2: the machine has 2 cores) background jobs run
+  while [ "$(jobs -rp | wc -l)" -ge "${JOBS:-2}" ]; do wait -n; done
 }
