@@ -39,7 +39,7 @@ def inputs(n: int, width: int, seed: int = 0):
 def call_us(m, args, calls: int) -> float:
     own, intr, seen, msgs, mm = args
     t = time.perf_counter()
-    with torch.no_grad():
+    with torch.inference_mode():  # as the agents run them
         for _ in range(calls):
             m.psi(own, intr, seen)
             m.mu(own, intr, seen, msgs, mm)

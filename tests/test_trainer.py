@@ -13,13 +13,14 @@ from sim.observe import observe
 from trainer.data import label, random_states
 from trainer.evaluate import evaluate, parse_sizes, team_policy
 from trainer.export import Psi, export_model, make_mu
-from trainer.model import BiGRU, Config, TeamNet
+from trainer.model import BiGRU, Config, TeamNet, bearing_order, pair_up
 from trainer.train import TrainConfig, train
 
 TINY = dict(hidden=12, feat=12, layers=2)
 SCAN = dict(arch="scan", scan_dim=8)
 ARCHS = {"deepsets": {}, "scan": SCAN, "scan-2layer": dict(SCAN, scan_layers=2),
          "scan-exact": dict(SCAN, bearing="exact"), "scan-bigru": dict(SCAN, scan_core="bigru", scan_layers=2),
+         "scan-bigru-stride2": dict(SCAN, scan_core="bigru", scan_layers=2, scan_stride=2),
          "scan-mingru": dict(SCAN, scan_core="mingru", scan_layers=2), "scan-context": dict(SCAN, scan_context=2)}
 
 
@@ -74,6 +75,26 @@ def test_mu_ignores_padded_and_masked_slots(net):
     assert torch.allclose(ref, logits(own, intr2, seen, rewritten, mm), atol=1e-5)
 
 
+@pytest.mark.parametrize("T", [6, 7])  # T items and the agent: an odd count takes one more absent slot
+def test_bigru_stride_2_pairs_neighbours(T):
+    """With stride 2 the recurrence takes neighbours in bearing order as one token: the same numbers in
+    training, in eval and compiled, and half the steps."""
+    torch.manual_seed(4)
+    core = BiGRU(8, 2, stride=2)
+    me, x, b = torch.randn(5, 8), torch.randn(5, T, 8), torch.rand(5, T) * 6 - 3
+    ok = torch.rand(5, T) > 0.3
+    out = core.train()(me, x, b, ok)
+    assert out.shape == (5, 16)
+    assert torch.allclose(out, core.eval()(me, x, b, ok), atol=1e-5)
+    assert torch.allclose(out, torch.jit.script(core)(me, x, b, ok), atol=1e-5)
+    h, on, _, at = bearing_order(me, x, b, ok)
+    hp, onp, atp = pair_up(h, on, at)
+    assert hp.shape == (5, (T + 2) // 2, 16) and bool((onp.squeeze(-1)[torch.arange(5), atp] == 1).all())
+    # The agent's token holds the agent: its embedding is one of the token's two halves.
+    tok = hp[torch.arange(5), atp].reshape(5, 2, 8)
+    assert bool(((tok - me.unsqueeze(1)).abs().amax(-1).min(1).values < 1e-6).all())
+
+
 def test_bigru_inference_loop_is_nn_gru():
     """BiGRU runs nn.GRU in training and its own loop (both directions per step) in eval: the same numbers."""
     torch.manual_seed(3)
@@ -83,6 +104,14 @@ def test_bigru_inference_loop_is_nn_gru():
     train_out = core.train()(me, x, b, ok)
     assert torch.allclose(train_out, core.eval()(me, x, b, ok), atol=1e-5)
     assert torch.allclose(train_out, torch.jit.script(core.eval())(me, x, b, ok), atol=1e-5)
+    # eval() lays the weights out again after they change, and a module compiled in training mode still
+    # evaluates (through nn.GRU).
+    with torch.no_grad():
+        core.grus[1].weight_hh_l0_reverse.mul_(2.0)
+    changed = core.train()(me, x, b, ok)
+    assert not torch.allclose(changed, train_out, atol=1e-3)
+    assert torch.allclose(changed, core.eval()(me, x, b, ok), atol=1e-5)
+    assert torch.allclose(changed, torch.jit.script(core.train()).eval()(me, x, b, ok), atol=1e-5)
 
 
 def test_team_network_equivariant_in_agents(net):

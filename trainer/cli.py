@@ -45,6 +45,8 @@ def train(
                                   "mingru (bidirectional minGRU layers, computed without a step loop)."),
     scan_context: int = typer.Option(0, help="scan: residual layers mixing each item with its neighbours in "
                                      "bearing order (+-1, +-2, +-4 ..) before the core."),
+    scan_stride: int = typer.Option(1, help="scan, bigru: items per recurrent step; 2 takes neighbours in bearing "
+                                    "order as one token, for half the steps."),
     bearing: str = typer.Option("learned", help="scan: learned (messages are learned) or exact (message byte 0 "
                                 "is fixed to the sender's angle: an oracle protocol, for ablations)."),
     bearing_loss: float = typer.Option(0.0, help="scan: weight of a training-only loss that makes the decoded "
@@ -63,7 +65,7 @@ def train(
     from trainer.train import train as run
 
     cfg = TrainConfig(arch=arch, scan_dim=scan_dim, scan_layers=scan_layers, scan_core=scan_core,
-                      scan_context=scan_context, bearing=bearing,
+                      scan_context=scan_context, scan_stride=scan_stride, bearing=bearing,
                       bearing_loss=bearing_loss, fov=fov, width=width, comm_dropout=comm_dropout, dagger=dagger,
                       dagger_games=dagger_games, iters=iters, batch=batch, groups=groups,
                       lr=lr, seed=seed, hidden=hidden, layers=layers, feat=feat, body_frame=not paper_perception,

@@ -55,6 +55,7 @@ class Config:
     scan_layers: int = 1  # scan: stacked GRU layers
     scan_core: str = "halves"  # scan: "halves", "bigru" or "mingru" (see those classes)
     scan_context: int = 0  # scan: neighbour layers over the bearing order before the core (see Context)
+    scan_stride: int = 1  # scan, bigru: items per recurrent step (2: neighbours in bearing order as one token)
     bearing: str = "learned"  # scan: "exact" fixes message byte 0 to the sender's angle (an oracle protocol)
 
     def to_dict(self) -> dict:
@@ -170,58 +171,90 @@ class Halves(nn.Module):
 class BiGRU(nn.Module):
     """Stacked bidirectional GRUs over the whole bearing order, masked between layers, read out at the
     agent: every layer after the first sees each item's context on both sides (the shipped core, two
-    layers). Its cost is the recurrent steps: about L per layer, against L/2 for Halves."""
+    layers). Its cost is the recurrent steps: about L per layer, against L/2 for Halves. With stride 2
+    each step takes two neighbours in bearing order as one token, for half the steps."""
 
-    def __init__(self, d: int, layers: int):
+    def __init__(self, d: int, layers: int, stride: int = 1):
         super().__init__()
-        self.grus = nn.ModuleList([nn.GRU(d if i == 0 else 2 * d, d, bias=False, batch_first=True, bidirectional=True)
-                                   for i in range(layers)])
+        self.stride = stride
+        self.grus = nn.ModuleList([nn.GRU(d * stride if i == 0 else 2 * d, d, bias=False, batch_first=True,
+                                          bidirectional=True) for i in range(layers)])
+        self.train()  # sets self.steps
+
+    def train(self, mode: bool = True) -> BiGRU:
+        """eval() also lays the weights out for the inference loop: once here, not at every call (and again
+        at the next eval(), after training has changed them)."""
+        super().train(mode)
+        # Per layer, the weights as gru_steps takes them; in training none (typed, so TorchScript can
+        # compile a module in either mode).
+        self.steps = torch.jit.Attribute([], list[list[torch.Tensor]]) if mode else [gru_weights(g) for g in self.grus]
+        return self
 
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
         h, on, _, at = bearing_order(me, x, b, ok)
+        if self.stride == 2:
+            h, on, at = pair_up(h, on, at)
         K = x.shape[0]
-        if self.training or K > 64:
+        if self.training or K > 64 or len(self.steps) == 0:
             for gru in self.grus:
                 h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
             return h[torch.arange(K, device=x.device), at]
         # Inference for a few agents (a robot, a container), the same numbers for less time: both directions
         # in one step loop, and in the last layer only the steps that lead to the agent (each direction
         # stops there). At small batches the count of operations is the cost; at large ones, nn.GRU wins.
-        last = len(self.grus) - 1
-        for i, gru in enumerate(self.grus):
-            wi = torch.stack([gru.weight_ih_l0, gru.weight_ih_l0_reverse])  # (2, 3d, in)
-            wh = torch.stack([gru.weight_hh_l0, gru.weight_hh_l0_reverse])  # (2, 3d, d)
-            if i < last:
-                hs = gru_steps(torch.stack([h, torch.flip(h, [1])]), wi, wh)  # (2, K, T, d)
-                h = torch.cat([hs[0], torch.flip(hs[1], [1])], -1) * on
-            else:
-                T = h.shape[1]
-                L = int(torch.maximum(at + 1, T - at).max())  # the longer way to the agent
-                j = torch.arange(L, device=x.device).unsqueeze(0)
-                idx = torch.stack([at.unsqueeze(1) - (L - 1) + j, at.unsqueeze(1) + (L - 1) - j])  # (2, K, L)
-                valid = ((idx >= 0) & (idx < T)).unsqueeze(-1).to(h.dtype)
-                seqs = torch.gather(h.unsqueeze(0).expand(2, -1, -1, -1), 2,
-                                    idx.clamp(0, T - 1).unsqueeze(-1).expand(-1, -1, -1, h.shape[-1])) * valid
-                hs = gru_steps(seqs, wi, wh, every=False)  # each way ends at the agent; zeros in front stay zero
-                return torch.cat([hs[0], hs[1]], -1)
-        return h[torch.arange(K, device=x.device), at]
+        for i in range(len(self.steps) - 1):
+            wi, wh_rz, wh_n = self.steps[i]
+            hs = gru_steps(torch.stack([h, torch.flip(h, [1])]), wi, wh_rz, wh_n)  # (2, K, T, d)
+            h = torch.cat([hs[0], torch.flip(hs[1], [1])], -1) * on
+        T = h.shape[1]
+        L = int(torch.maximum(at + 1, T - at).max())  # the longer way to the agent
+        j = torch.arange(L, device=x.device).unsqueeze(0)
+        idx = torch.stack([at.unsqueeze(1) - (L - 1) + j, at.unsqueeze(1) + (L - 1) - j])  # (2, K, L)
+        valid = ((idx >= 0) & (idx < T)).unsqueeze(-1).to(h.dtype)
+        seqs = torch.gather(h.unsqueeze(0).expand(2, -1, -1, -1), 2,
+                            idx.clamp(0, T - 1).unsqueeze(-1).expand(-1, -1, -1, h.shape[-1])) * valid
+        wi, wh_rz, wh_n = self.steps[-1]
+        hs = gru_steps(seqs, wi, wh_rz, wh_n, every=False)  # each way ends at the agent; zeros in front stay zero
+        return torch.cat([hs[0], hs[1]], -1)
 
 
-def gru_steps(xs: torch.Tensor, wi: torch.Tensor, wh: torch.Tensor, every: bool = True) -> torch.Tensor:
-    """Two bias-free GRUs, as nn.GRU computes them, stepped together: xs (2, K, T, in), weights (2, 3d, in)
-    and (2, 3d, d) as nn.GRU holds them (gates r, z, n) -> every state (2, K, T, d), from a zero start,
-    or (every=False) the last (2, K, d)."""
+def pair_up(h: torch.Tensor, on: torch.Tensor, at: torch.Tensor):
+    """Neighbours in bearing order as one token: h (K, T, d), present (K, T, 1), the agent's place (K,) ->
+    (K, ceil(T / 2), 2d), (K, ceil(T / 2), 1), the place of the agent's token. Absent items are in front,
+    so an odd T takes one more absent slot there."""
+    K, T, d = h.shape
+    pad = T % 2
+    if pad:
+        h = torch.cat([h.new_zeros(K, 1, d), h], 1)
+        on = torch.cat([on.new_zeros(K, 1, 1), on], 1)
+    at = torch.div(at + pad, 2, rounding_mode="floor")
+    return h.reshape(K, -1, 2 * d), on.reshape(K, -1, 2).amax(-1, keepdim=True), at
+
+
+def gru_weights(gru: nn.GRU) -> list[torch.Tensor]:
+    """A bias-free bidirectional nn.GRU layer's weights (gates r, z, n) as gru_steps takes them: input
+    (2, in, 3d), recurrent r and z (2, d, 2d), recurrent n (2, d, d); direction 0 forward, 1 backward."""
+    d = gru.hidden_size
+    wi = torch.stack([gru.weight_ih_l0, gru.weight_ih_l0_reverse]).detach()  # (2, 3d, in)
+    wh = torch.stack([gru.weight_hh_l0, gru.weight_hh_l0_reverse]).detach()  # (2, 3d, d)
+    return [wi.transpose(1, 2).contiguous(), wh[:, : 2 * d].transpose(1, 2).contiguous(),
+            wh[:, 2 * d:].transpose(1, 2).contiguous()]
+
+
+def gru_steps(xs: torch.Tensor, wi: torch.Tensor, wh_rz: torch.Tensor, wh_n: torch.Tensor,
+              every: bool = True) -> torch.Tensor:
+    """Two bias-free GRUs, as nn.GRU computes them, stepped together: xs (2, K, T, in) and the weights of
+    gru_weights -> every state (2, K, T, d), from a zero start, or (every=False) the last (2, K, d)."""
     _, K, T, i = xs.shape
-    d = wh.shape[2]
-    gi = torch.bmm(xs.reshape(2, K * T, i), wi.transpose(1, 2)).reshape(2, K, T, 3 * d)  # all input terms at once
+    d = wh_n.shape[2]
+    gi = torch.bmm(xs.reshape(2, K * T, i), wi).reshape(2, K, T, 3 * d)  # all input terms at once
     gi_rz, gi_n = gi[..., : 2 * d].unbind(2), gi[..., 2 * d:].unbind(2)  # per step, sliced once, not T times
-    wh_rz, wh_n = wh[:, : 2 * d].transpose(1, 2), wh[:, 2 * d:].transpose(1, 2)  # (2, d, 2d), (2, d, d)
     h = xs.new_zeros(2, K, d)
     out: list[torch.Tensor] = []
     for t in range(T):  # few ops per step: at small batches their count is the cost
-        r, z = torch.sigmoid(torch.baddbmm(gi_rz[t], h, wh_rz)).chunk(2, -1)  # (2, K, d) each
-        n = torch.tanh(torch.addcmul(gi_n[t], r, torch.bmm(h, wh_n)))
-        h = torch.lerp(n, h, z)  # (1 - z) n + z h
+        rz = torch.sigmoid(torch.baddbmm(gi_rz[t], h, wh_rz))  # (2, K, 2d): gates r, z
+        n = torch.tanh(torch.addcmul(gi_n[t], rz[..., :d], torch.bmm(h, wh_n)))
+        h = torch.lerp(n, h, rz[..., d:])  # (1 - z) n + z h
         if every:
             out.append(h)
     return torch.stack(out, 2) if every else h
@@ -300,7 +333,10 @@ class Scan(nn.Module):
         self.intr_in = nn.Linear(F + 2, d)
         self.mate_in = nn.Linear(F + 2, d)
         self.context = Context(d, cfg.scan_context)
-        self.core = {"halves": Halves, "bigru": BiGRU, "mingru": MinGRU}[cfg.scan_core](d, cfg.scan_layers)
+        if cfg.scan_core == "bigru":
+            self.core = BiGRU(d, cfg.scan_layers, cfg.scan_stride)
+        else:
+            self.core = {"halves": Halves, "mingru": MinGRU}[cfg.scan_core](d, cfg.scan_layers)
         self.nu = mlp(2 * F + 2 * d, H, 3, L)
 
     def decode(self, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -345,6 +381,8 @@ class TeamNet(nn.Module):
             raise ValueError(f"bearing must be one of {', '.join(BEARINGS)}, got {cfg.bearing!r}")
         if cfg.scan_core not in SCAN_CORES:
             raise ValueError(f"scan_core must be one of {', '.join(SCAN_CORES)}, got {cfg.scan_core!r}")
+        if cfg.scan_stride not in (1, 2) or (cfg.scan_stride == 2 and cfg.scan_core != "bigru"):
+            raise ValueError(f"scan_stride must be 1 or 2 (2 with scan_core 'bigru'), got {cfg.scan_stride}")
         if cfg.bearing == "exact" and (cfg.arch != "scan" or cfg.width < 1):
             raise ValueError("bearing 'exact' needs arch 'scan' and width >= 1")
         self.cfg = cfg

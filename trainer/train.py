@@ -52,6 +52,7 @@ class TrainConfig:
     scan_layers: int = 1
     scan_core: str = "halves"
     scan_context: int = 0
+    scan_stride: int = 1
     bearing: str = "learned"
     bearing_loss: float = 0.0  # scan: weight of 1 - cos(decoded - true sender bearing), training only
     n_max: int = 9  # largest team size in training (defenders and intruders)
@@ -64,7 +65,8 @@ class TrainConfig:
         return Config(arch=self.arch, width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers,
                       feat=self.feat, body_frame=self.body_frame, msg_norm=self.msg_norm,
                       comm_dropout=self.comm_dropout, scan_dim=self.scan_dim, scan_layers=self.scan_layers,
-                      scan_core=self.scan_core, scan_context=self.scan_context, bearing=self.bearing)
+                      scan_core=self.scan_core, scan_context=self.scan_context,
+                      scan_stride=self.scan_stride, bearing=self.bearing)
 
 
 def check(cfg: TrainConfig) -> None:
@@ -81,6 +83,8 @@ def check(cfg: TrainConfig) -> None:
         problems.append(f"--bearing-loss must be >= 0 and needs --arch scan, got {cfg.bearing_loss}")
     if cfg.scan_core not in SCAN_CORES:
         problems.append(f"--scan-core must be one of {', '.join(SCAN_CORES)}, got {cfg.scan_core!r}")
+    if cfg.scan_stride not in (1, 2) or (cfg.scan_stride == 2 and cfg.scan_core != "bigru"):
+        problems.append(f"--scan-stride must be 1 or 2, and 2 needs --scan-core bigru; got {cfg.scan_stride}")
     if cfg.scan_context < 0:
         problems.append(f"--scan-context must be >= 0, got {cfg.scan_context}")
     if not 0 <= cfg.width <= 7:
