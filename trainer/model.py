@@ -13,8 +13,9 @@ arch "scan" keeps rho, tau and the message, but one sum cannot turn the set into
     logit = nu([rho, biGRU(seq) at the agent's own place])
 On the circle each intruder is beaten by the defenders in an arc around it, and maximum matching of
 points to arcs is a sweep in angular order; a recurrence over that order can carry the sweep.
-The scan is one of three cores: BiGRU (shipped), Halves (one layer, cheaper) and MinGRU (no step loop),
-optionally after Context layers that mix neighbours in bearing order.
+The scan is one of three cores: BiGRU (shipped; stride 2 takes neighbours in pairs, for half the steps),
+Halves (one layer, cheaper) and MinGRU (no step loop), optionally after Context layers that mix
+neighbours in bearing order.
 
 The team network runs psi/mu for every agent at once; comm-dropout drops each received message
 (not the agent's own) with probability p.
