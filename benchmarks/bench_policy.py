@@ -48,7 +48,8 @@ def call_us(m, args, calls: int) -> float:
 
 FRESH = {"deepsets": {}, "halves": dict(arch="scan"), "halves-context3": dict(arch="scan", scan_context=3),
          "mingru-2": dict(arch="scan", scan_core="mingru", scan_layers=2),
-         "bigru-2": dict(arch="scan", scan_core="bigru", scan_layers=2)}
+         "bigru-2": dict(arch="scan", scan_core="bigru", scan_layers=2),
+         "bigru-2-stride2": dict(arch="scan", scan_core="bigru", scan_layers=2, scan_stride=2)}
 
 
 def fresh_models(out: Path) -> list[Path]:
@@ -64,7 +65,8 @@ def core(manifest: dict) -> str:
     if manifest.get("arch", "deepsets") != "scan":
         return "deepsets"
     ctx = f" + context {net['scan_context']}" if net.get("scan_context") else ""
-    return f"scan {net.get('scan_core', 'halves')} {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}{ctx}"
+    stride = f" stride {net['scan_stride']}" if net.get("scan_stride", 1) > 1 else ""
+    return f"scan {net.get('scan_core', 'halves')} {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}{stride}{ctx}"
 
 
 def main() -> None:

@@ -262,7 +262,8 @@ def cores() -> list[str]:
              ("halves-1-context3", "halves-context3", "halves + 3 neighbour layers (+-1, +-2, +-4) before it"),
              ("mingru-2", "mingru-2", "mingru: 2 bidirectional minGRU layers, no step loop"),
              ("mingru-3", "mingru-3", "mingru, 3 layers"),
-             ("bigru-2", "bigru-2", "bigru: 2 bidirectional GRU layers (the shipped core)")]
+             ("bigru-2", "bigru-2", "bigru: 2 bidirectional GRU layers (the shipped core)"),
+             ("bigru-2-stride2", "bigru-2-stride2", "bigru, stride 2: neighbours in pairs, half the steps")]
     out = head(["core (d = 64)", "fit, 500 steps: n = 3 / 6 / 9", "1,000 steps", "psi + mu, µs", "x Deep-Sets"], 4)
     base = cost.get("deepsets")
     if base:
@@ -298,7 +299,9 @@ def shipped() -> list[str]:
 
 # Runs kept for the ablation (their manifests, copied into results/): name, what differs from the shipped recipe
 RUNS = [("run_halves-360_nodagger", "360°, w = 1, one-layer `halves` core, no DAgger, 2,500 steps"),
-        ("run_bigru2-360_nodagger", "360°, w = 1, shipped core (2-layer `bigru`), no DAgger, 2,500 steps")]
+        ("run_bigru2-360_nodagger", "360°, w = 1, shipped core (2-layer `bigru`), no DAgger, 2,500 steps"),
+        ("run_bigru2s2-fov360-w1", "`fov360-w1`'s recipe with `--scan-stride 2` (38 CPU minutes, not 54)"),
+        ("run_bigru2s2-fov180-w2", "`fov180-w2`'s recipe with `--scan-stride 2` (30 CPU minutes, not 42)")]
 
 
 def probes() -> list[str]:
