@@ -119,6 +119,8 @@ def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.nd
     return added
 
 
+STUCK_AT, STUCK_BEARING = 1000, 0.2  # a bearing error still above this after STUCK_AT steps: warn
+
 PROBE_SEED = 777  # probe games: neither the training seeds nor the evaluation seed
 PROBE_SIZES = (3, 6, 9, 15)
 
@@ -228,7 +230,16 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             if cfg.arch == "scan" and cfg.width:
                 b_err = torch.cat(bear).mean().item()
                 ema_bear = b_err if ema_bear is None else 0.98 * ema_bear + 0.02 * b_err
-            prog.update(task, advance=1, info=f"loss {ema_loss:.3f} acc {ema_acc:.3f}")
+            info = f"loss {ema_loss:.3f} acc {ema_acc:.3f}"
+            if ema_bear is not None:
+                info += f" bearing {ema_bear:.3f}"
+            prog.update(task, advance=1, info=info)
+            if it + 1 == STUCK_AT and cfg.bearing_loss and ema_bear is not None and ema_bear > STUCK_BEARING:
+                # Seen once in a run of the shipped recipe (another batch size): the message never learned
+                # the bearing, and the scan's order stayed wrong for good.
+                print(f"warning: after {STUCK_AT} steps the decoded bearing is still off (1 - cos = {ema_bear:.2f}; "
+                      f"runs that learn it are near 0.01 by then): the message is stuck; restart with another "
+                      "--seed", file=sys.stderr)
             if (it + 1) % 100 == 0:
                 rec = {"it": it + 1, "loss": ema_loss, "acc": ema_acc, "wall_s": time.perf_counter() - t0}
                 if ema_bear is not None:
