@@ -235,8 +235,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 info += f" bearing {ema_bear:.3f}"
             prog.update(task, advance=1, info=info)
             if it + 1 == STUCK_AT and cfg.bearing_loss and ema_bear is not None and ema_bear > STUCK_BEARING:
-                # Seen once in a run of the shipped recipe (another batch size): the message never learned
-                # the bearing, and the scan's order stayed wrong for good.
+                # A message that has not learned the sender's bearing by now stays stuck: the scan's order is wrong.
                 print(f"warning: after {STUCK_AT} steps the decoded bearing is still off (1 - cos = {ema_bear:.2f}; "
                       f"runs that learn it are near 0.01 by then): the message is stuck; restart with another "
                       "--seed", file=sys.stderr)
