@@ -25,7 +25,8 @@ from trainer.train import TrainConfig
 
 
 def same_actions(a: Path, b: Path, n: int = 9, games: int = 64) -> bool:
-    """Both folders' psi and mu on the same observations (every agent hears every teammate)."""
+    """Both folders' psi and mu on the same observations (every agent hears every teammate), all games in
+    one call and one game per call."""
     ma, mb = load_model(a), load_model(b)
     s = initial_states(n, 4242, np.arange(games))
     o = observe(s.phi, s.d_alive, s.p, s.i_alive, ma.manifest["fov"])
@@ -38,7 +39,15 @@ def same_actions(a: Path, b: Path, n: int = 9, games: int = 64) -> bool:
         return False
     team = msg.reshape(games, 1, n, -1).expand(games, n, n, msg.shape[-1]).reshape(K, n, -1).contiguous()
     heard = torch.ones(K, n, dtype=torch.bool)
-    return torch.equal(ma.mu(own, intr, seen, team, heard), mb.mu(own, intr, seen, team, heard))
+    if not torch.equal(ma.mu(own, intr, seen, team, heard), mb.mu(own, intr, seen, team, heard)):
+        return False
+    # Game by game too: a call for a few agents (a robot, a container) takes other inference paths.
+    for g in range(0, K, n):
+        args = own[g:g + n], intr[g:g + n], seen[g:g + n]
+        got = team[g:g + n], heard[g:g + n]
+        if not (torch.equal(ma.psi(*args), mb.psi(*args)) and torch.equal(ma.mu(*args, *got), mb.mu(*args, *got))):
+            return False
+    return True
 
 
 def main() -> None:
@@ -62,7 +71,8 @@ def main() -> None:
         out.mkdir(parents=True, exist_ok=True)
         for f in ("psi.pt", "mu.pt", "manifest.json"):
             shutil.copy(new / f, out / f)
-    print(f"re-exported {a.run} into {out}: same messages and actions on {64 * 9} observations")
+    print(f"re-exported {a.run} into {out}: same messages and actions on {64 * 9} observations "
+          "(in one call and game by game)")
 
 
 if __name__ == "__main__":
