@@ -181,12 +181,17 @@ def runtime_drop() -> list[str]:
 
 
 def width() -> list[str]:
-    """scripts/width_sweep.sh: ratio to the expert at n = 3 / 6 / 9 against the message width."""
-    widths = {(fov, w): load(f"width_fov{fov}_w{w}") for fov in (360, 180) for w in range(8)}
-    ws = sorted({w for (_, w), d in widths.items() if d})
-    out = head(["fov"] + [f"w = {w}" for w in ws], len(ws))
-    for fov in (360, 180):
-        out.append(row([f"{fov}°"] + [_three(by_n(widths[(fov, w)])) if widths[(fov, w)] else "" for w in ws]))
+    """scripts/width_sweep_scan.sh (scan) and scripts/width_sweep.sh (Deep-Sets): ratio to the expert at
+    n = 3 / 6 / 9 against the message width."""
+    nets = (("scan", "width_scan_"), ("Deep-Sets", "width_"))
+    widths = {(net, fov, w): load(f"{pre}fov{fov}_w{w}") for net, pre in nets for fov in (360, 180) for w in range(8)}
+    ws = sorted({w for (_, _, w), d in widths.items() if d})
+    out = head(["network, fov"] + [f"w = {w}" for w in ws], len(ws))
+    for net, _ in nets:
+        for fov in (360, 180):
+            cells = [_three(by_n(widths[(net, fov, w)])) if widths[(net, fov, w)] else "" for w in ws]
+            if any(cells):
+                out.append(row([f"{net}, {fov}°"] + cells))
     return out
 
 

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Message-width sweep for the captures-vs-width figure: small networks (hidden 64), short runs (2000 steps),
+# Message-width sweep of the paper's Deep-Sets network (the Deep-Sets rows and dashed lines of the width table
+# and figure in docs/results.md): small networks (hidden 64), short runs (2000 steps),
 # evaluated on held-out seed 2026 (n = 3, 6, 9; 100 games). Resumable: finished runs are skipped. Two at a time.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Message-width sweep of the shipped scan network (2-layer bigru core, bearing loss, the shipped sizes):
+# Message-width sweep of the shipped scan network for the width table and figure in docs/results.md (2-layer
+# bigru core, bearing loss, the shipped sizes):
 # w = 0, 1, 2, 4, 7 at both fields of view, 2,500 steps with one DAgger round each (about 20 minutes of
 # one core per run, against 54 for a shipped model), evaluated on held-out seed 2026 (n = 3, 6, 9;
 # 100 games). Resumable: a run picks up from its checkpoint, finished runs and results are skipped.
