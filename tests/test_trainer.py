@@ -114,34 +114,6 @@ def test_bigru_inference_loop_is_nn_gru():
     assert torch.allclose(changed, torch.jit.script(core.train()).eval()(me, x, b, ok), atol=1e-5)
 
 
-def test_one_byte_sigma_table_is_sigma():
-    """In eval a one-byte scan network looks sigma up in a 256-row table for a few agents: the same numbers
-    as the MLP (a batch of more than 64 agents runs it), compiled too, and made again after training."""
-    torch.manual_seed(5)
-    net = TeamNet(Config(width=1, **TINY, **dict(SCAN, scan_core="bigru", scan_layers=2)))
-    with torch.no_grad():  # a sigma that changes fast with the byte, so a wrong row would show
-        net.scan.sigma[0].weight.mul_(100.0)
-    net.eval()
-    assert net.scan.table_f.shape == (256, TINY["feat"]) and net.scan.table_u.shape == (256, 2)
-    b = batch(B=16)
-    own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
-    msgs = torch.randint(0, 256, (16, 5, 1), dtype=torch.uint8)
-    mm = torch.rand(16, 5) > 0.3
-
-    def both(mu):  # 16 agents (the table) and the same 16 inside a batch of 80 (the MLP)
-        big = [torch.cat([x] * 5) for x in (own, intr, seen, msgs, mm)]
-        return mu.logits(own, intr, seen, msgs, mm), mu.logits(*big)[:16]
-
-    for mu in (make_mu(net), torch.jit.script(make_mu(net))):
-        few, many = both(mu)
-        assert torch.allclose(few, many, atol=1e-5)
-    with torch.no_grad():
-        net.train().scan.sigma[0].weight.mul_(2.0)
-    assert net.scan.table_f.numel() == 0  # none in training
-    few, many = both(make_mu(net.eval()))
-    assert torch.allclose(few, many, atol=1e-5)
-
-
 def test_team_network_equivariant_in_agents(net):
     b = batch()
     perm = torch.randperm(b.own.shape[1])

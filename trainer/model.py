@@ -63,12 +63,6 @@ class Config:
         return asdict(self)
 
 
-def few(k: int) -> bool:
-    """Whether k agents in one call (a robot, a container) take the inference paths written for few agents:
-    there the count of operations is the cost, and at larger batches the plain tensor form wins."""
-    return k <= 64
-
-
 def mlp(n_in: int, hidden: int, n_out: int, layers: int) -> nn.Sequential:
     dims = [n_in] + [hidden] * (layers - 1) + [n_out]
     mods: list[nn.Module] = []
@@ -202,7 +196,7 @@ class BiGRU(nn.Module):
         if self.stride == 2:
             h, on, at = pair_up(h, on, at)
         K = x.shape[0]
-        if self.training or not few(K) or len(self.steps) == 0:
+        if self.training or K > 64 or len(self.steps) == 0:
             for gru in self.grus:
                 h = gru(h)[0] * on  # (K, I + 1, 2d); zero where absent, so the next layer ignores those slots
             return h[torch.arange(K, device=x.device), at]
@@ -345,18 +339,6 @@ class Scan(nn.Module):
         else:
             self.core = {"halves": Halves, "mingru": MinGRU}[cfg.scan_core](d, cfg.scan_layers)
         self.nu = mlp(2 * F + 2 * d, H, 3, L)
-        self.train()  # sets the table
-
-    def train(self, mode: bool = True) -> Scan:
-        """eval() also tabulates sigma when a message is one byte: 256 possible inputs, so a few agents look
-        their decodings up instead of running the MLP (made again at the next eval(), after training)."""
-        super().train(mode)
-        self.table_f, self.table_u = torch.empty(0), torch.empty(0)  # none in training
-        if not mode and self.width == 1 and not self.exact:
-            with torch.no_grad():
-                every_byte = torch.arange(LEVELS + 1.0).unsqueeze(-1) / LEVELS  # (256, 1)
-                self.table_f, self.table_u = self.decode(every_byte)  # (256, F), (256, 2)
-        return self
 
     def decode(self, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma: message values (..., w) -> features (..., F), bearing unit vector (..., 2)."""
@@ -377,11 +359,7 @@ class Scan(nn.Module):
         bear = [torch.atan2(ri[..., 1], ri[..., 0])]  # (K, M) bearing relative to the agent, (-pi, pi]
         valid = [intr_mask]
         if self.width > 0:
-            if not self.training and self.table_f.numel() > 0 and few(own.shape[0]):
-                byte = torch.round(vals[..., 0] * 255.0).long()  # (K, J), 255 = LEVELS
-                f, u = self.table_f[byte], self.table_u[byte]
-            else:
-                f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
+            f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
             ru = rotate_into(own, u)
             items.append(self.mate_in(torch.cat([f, ru], -1)))
             bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
