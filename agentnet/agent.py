@@ -57,6 +57,8 @@ class Agent:
         self.proto = Protocol()
         self.inbound = Inbound(agent_id, seed, self.cli_link)
         self.live: set[int] = set()  # teammates whose liveliness token is up
+        self.peers = 0  # ... as a bit mask (wire.mask(self.live)), kept with it: every action carries it
+        self.mates: tuple[int, list[int]] = (0, [])  # the last tick's teammates in play: mask, ids
         self.state_seq = -1
         self.run_id = None
         self.totals: Counter = Counter()  # every drop, for the exit summary
@@ -74,7 +76,7 @@ class Agent:
         self.tick_times: list[float] = []
         self.cpu0: float | None = None  # process CPU time at the run's first observation
         self.last_tick = self.game = -1
-        self.box: dict[int, dict[int, bytes]] = {}  # sender -> tick -> message
+        self.box: dict[int, dict[int, bytes]] = {}  # tick -> sender -> message (pruning touches a few ticks)
         self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
         self.order = itertools.count()  # n: ties in the heap go in arrival order
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
@@ -106,7 +108,7 @@ class Agent:
     # Liveliness and ctl ------------------------------------------------------------------------------
 
     def peers_mask(self) -> int:
-        return wire.mask(self.live)
+        return self.peers
 
     def status(self, info: bool = True) -> None:
         extra = {**self.facts, "run": self.run_id} if info else None
@@ -129,6 +131,7 @@ class Agent:
             self.live.discard(i)
             self.expected.discard(i)
             self.waiting.discard(i)
+        self.peers ^= 1 << i
         log.info("agent %d: teammate %d %s", self.id, i, "joined" if up else "left")
         self.status(info=False)
 
@@ -245,9 +248,11 @@ class Agent:
         self.tick, self.obs, self.deadline = o.tick, (own, intr), now + self.proto.comm_deadline_s
         self._prune(o.tick)
         if self.width:
-            self.expected = set(wire.ids(o.roster & self.peers_mask())) - {self.id}
-            lost = self.lost.get(o.tick, ())
-            self.waiting = {s for s in self.expected if s not in lost and o.tick not in self.box.get(s, ())}
+            mates = o.roster & self.peers & ~(1 << self.id)
+            if mates != self.mates[0]:  # most ticks: the same teammates as the last one
+                self.mates = (mates, wire.ids(mates))
+            self.expected = set(self.mates[1])
+            self.waiting = self.expected.difference(self.lost.get(o.tick, ()), self.box.get(o.tick, ()))
         return True
 
     def said(self, message: bytes, now: float) -> None:
@@ -262,9 +267,8 @@ class Agent:
 
     def _prune(self, tick: int) -> None:
         oldest = tick - self.proto.max_age
-        for box in self.box.values():
-            for t in [t for t in box if t < oldest]:
-                del box[t]
+        for t in [t for t in self.box if t < oldest]:
+            del self.box[t]
         for t in [t for t in self.lost if t < tick]:
             del self.lost[t]
 
@@ -297,8 +301,8 @@ class Agent:
             self.waiting.discard(s)
 
     def _deliver(self, s: int, tick: int, m: bytes) -> None:
-        box = self.box.setdefault(s, {})
-        if tick in box:
+        box = self.box.get(tick)
+        if box is not None and s in box:
             self.drop("duplicate", f"msg from {s} tick {tick}")
             return
         if self.proto.max_age:
@@ -308,7 +312,9 @@ class Agent:
         elif tick < self.last_tick or (tick == self.last_tick and self.obs is None):  # acted on that tick already
             self.drop("stale", f"msg from {s} tick {tick}")
             return
-        box[tick] = m
+        if box is None:
+            box = self.box[tick] = {}
+        box[s] = m
         if tick == self.tick:
             self.waiting.discard(s)
 
@@ -351,15 +357,14 @@ class Agent:
         return self.obs is not None and (not self.waiting or now >= self.deadline)
 
     def _heard(self, s: int) -> bytes | None:
-        box = self.box.get(s)
-        if not box:
-            return None
-        if self.tick in box:
-            return box[self.tick]
-        if self.proto.max_age:
-            t = max((t for t in box if t <= self.tick), default=None)
-            if t is not None and t >= self.tick - self.proto.max_age:
-                return box[t]
+        m = self.box.get(self.tick, {}).get(s)
+        if m is not None or not self.proto.max_age:
+            return m
+        for t in sorted((t for t in self.box if t < self.tick), reverse=True):  # the newest first
+            if t < self.tick - self.proto.max_age:
+                break
+            if s in self.box[t]:
+                return self.box[t][s]
         return None
 
     def heard(self) -> list[bytes]:
@@ -367,8 +372,9 @@ class Agent:
         sums them."""
         out = []
         lost = self.lost.get(self.tick, ())
+        box = self.box.get(self.tick, {})
         for s in sorted(self.expected | {self.id}):
-            m = self.own_msg if s == self.id else self._heard(s)
+            m = self.own_msg if s == self.id else box.get(s) if not self.proto.max_age else self._heard(s)
             if m is not None:
                 out.append(m)
             elif s not in lost:

@@ -99,6 +99,7 @@ def check_rules(rules: list, where: str = "links") -> list[dict]:
 
 
 _M64 = (1 << 64) - 1
+AT_ONCE = (0.0,)  # Link.offer: one copy, no delay
 
 
 def _mix(x: int) -> int:
@@ -120,7 +121,7 @@ class Link:
     CATCH_UP = 10_000  # a chain further behind than this restarts from its long-run state
 
     def __init__(self, spec: LinkSpec, seed: int, sender: int, receiver: int):
-        self.spec = spec
+        self.spec = spec  # sets self.clean too
         self.key = _mix(_mix(_mix(seed & _M64) ^ (sender + 1)) ^ (receiver + 1) << 8)
         self.bad = False  # Gilbert-Elliott state at state_tick
         self.state_tick = -1
@@ -129,6 +130,16 @@ class Link:
         self.dropped = 0
         self.duplicated = 0
         self.expected = 0.0  # sum of the configured drop over offered messages
+
+    @property
+    def spec(self) -> LinkSpec:
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: LinkSpec) -> None:
+        self._spec = spec
+        # A perfect link (most of them, most runs) delivers one copy at once without a draw.
+        self.clean = not (spec.drop or spec.latency_ms or spec.jitter_ms or spec.reorder or spec.duplicate)
 
     def _u(self, tick: int, draw: int) -> float:
         return _mix(self.key ^ _mix((tick << 4) + draw)) / 18446744073709551616.0  # 2**64
@@ -165,13 +176,17 @@ class Link:
             tick = self.auto
         self.auto = tick + 1
         self.offered += 1
+        if self.clean:
+            if self._spec.loss != "independent":  # the chain stands in its good state, as _lost keeps it
+                self.bad, self.state_tick = False, max(self.state_tick, tick)
+            return AT_ONCE
         self.expected += self.spec.drop
         if self._lost(tick):
             self.dropped += 1
             return ()
         s = self.spec
         if not (s.latency_ms or s.jitter_ms or s.reorder or s.duplicate):
-            return (0.0,)  # the common case, without extra draws
+            return AT_ONCE  # no extra draws
         copies = (self._delay(tick, 0),)
         if s.duplicate and self._u(tick, 1) < s.duplicate:
             self.duplicated += 1
