@@ -127,11 +127,12 @@ class Agent:
             return
         if up:
             self.live.add(i)
+            self.peers |= 1 << i
         else:
             self.live.discard(i)
+            self.peers &= ~(1 << i)
             self.expected.discard(i)
             self.waiting.discard(i)
-        self.peers ^= 1 << i
         log.info("agent %d: teammate %d %s", self.id, i, "joined" if up else "left")
         self.status(info=False)
 
@@ -356,8 +357,9 @@ class Agent:
         """Every awaited message is in (or lost), or the comm deadline passed: mu can run."""
         return self.obs is not None and (not self.waiting or now >= self.deadline)
 
-    def _heard(self, s: int) -> bytes | None:
-        m = self.box.get(self.tick, {}).get(s)
+    def _heard(self, s: int, box: dict[int, bytes]) -> bytes | None:
+        """s's message for this tick (box: this tick's messages), or in realtime its newest within max_age."""
+        m = box.get(s)
         if m is not None or not self.proto.max_age:
             return m
         for t in sorted((t for t in self.box if t < self.tick), reverse=True):  # the newest first
@@ -374,7 +376,7 @@ class Agent:
         lost = self.lost.get(self.tick, ())
         box = self.box.get(self.tick, {})
         for s in sorted(self.expected | {self.id}):
-            m = self.own_msg if s == self.id else box.get(s) if not self.proto.max_age else self._heard(s)
+            m = self.own_msg if s == self.id else self._heard(s, box)
             if m is not None:
                 out.append(m)
             elif s not in lost:

@@ -177,8 +177,8 @@ class Link:
         self.auto = tick + 1
         self.offered += 1
         if self.clean:
-            if self._spec.loss != "independent":  # the chain stands in its good state, as _lost keeps it
-                self.bad, self.state_tick = False, max(self.state_tick, tick)
+            if self._spec.loss != "independent":
+                self._lost(tick)  # keeps the chain's state in step (never a loss at drop 0)
             return AT_ONCE
         self.expected += self.spec.drop
         if self._lost(tick):

@@ -74,14 +74,12 @@ def plot_widths(results: list[dict], path: Path) -> Path:
     width_scan_* holds the scan network's sweep; other width_* files the Deep-Sets network's."""
     fig, ax = plt.subplots(figsize=(5.6, 3.8))
     colors = {360: "C0", 180: "C1"}
-    for arch, style in (("scan", "o-"), ("deepsets", "s--")):
+    for net, scan, style in (("scan", True, "o-"), ("Deep-Sets", False, "s--")):
         for fov in (360, 180):
             pts = sorted((r["width"], mean_ratio(r)) for r in results
-                         if r["fov"] == fov and r["width"] is not None
-                         and r["_file"].startswith("width_scan_") == (arch == "scan"))
+                         if r["fov"] == fov and r["width"] is not None and r["_file"].startswith("width_scan_") == scan)
             if pts:
-                ax.plot(*zip(*pts, strict=True), style, color=colors[fov],
-                        label=f"{'scan' if arch == 'scan' else 'Deep-Sets'}, {fov} deg")
+                ax.plot(*zip(*pts, strict=True), style, color=colors[fov], label=f"{net}, {fov} deg")
     ax.axhline(1.0, color="k", lw=1, label="expert")
     ax.set_xlabel("message width w (8-bit values)")
     ax.set_ylabel("captures / expert (n = 3, 6, 9)")
