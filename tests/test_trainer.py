@@ -21,7 +21,8 @@ SCAN = dict(arch="scan", scan_dim=8)
 ARCHS = {"deepsets": {}, "scan": SCAN, "scan-2layer": dict(SCAN, scan_layers=2),
          "scan-exact": dict(SCAN, bearing="exact"), "scan-bigru": dict(SCAN, scan_core="bigru", scan_layers=2),
          "scan-bigru-stride2": dict(SCAN, scan_core="bigru", scan_layers=2, scan_stride=2),
-         "scan-mingru": dict(SCAN, scan_core="mingru", scan_layers=2), "scan-context": dict(SCAN, scan_context=2)}
+         "scan-mingru": dict(SCAN, scan_core="mingru", scan_layers=2), "scan-context": dict(SCAN, scan_context=2),
+         "scan-conv": dict(SCAN, scan_core="conv", scan_layers=3)}
 
 
 def batch(fov=180, B=16, N=5, M=4, seed=0):

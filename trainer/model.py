@@ -38,7 +38,7 @@ LEVELS = 255  # 8 bits: message value v in [0, 1] travels as round(v * 255)
 
 ARCHS = ("deepsets", "scan")
 BEARINGS = ("learned", "exact")
-SCAN_CORES = ("halves", "bigru", "mingru")
+SCAN_CORES = ("halves", "bigru", "mingru", "conv")
 
 
 @dataclass
@@ -54,7 +54,7 @@ class Config:
     comm_dropout: float = 0.0
     scan_dim: int = 64  # scan: GRU state size per direction
     scan_layers: int = 1  # scan: stacked GRU layers
-    scan_core: str = "halves"  # scan: "halves", "bigru" or "mingru" (see those classes)
+    scan_core: str = "halves"  # scan: "halves", "bigru", "mingru" or "conv" (see those classes)
     scan_context: int = 0  # scan: neighbour layers over the bearing order before the core (see Context)
     scan_stride: int = 1  # scan, bigru: items per recurrent step (2: neighbours in bearing order as one token)
     bearing: str = "learned"  # scan: "exact" fixes message byte 0 to the sender's angle (an oracle protocol)
@@ -306,6 +306,13 @@ class Context(nn.Module):
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor):
         """me (K, d), x (K, I, d), b, ok (K, I) -> me, x with context, in their own order."""
         h, on, order, _ = bearing_order(me, x, b, ok)  # (K, T, d), present items are the last n of T
+        d = h.shape[2]
+        back = torch.gather(self.mixed(h, on), 1, torch.argsort(order, 1).unsqueeze(-1).expand(-1, -1, d))
+        return back[:, 0], back[:, 1:]  # in the original order
+
+    def mixed(self, h: torch.Tensor, on: torch.Tensor) -> torch.Tensor:
+        """h (K, T, d) in bearing order, present (K, T, 1) where the present items are the last of T ->
+        h with each layer's neighbours mixed in, the same order."""
         K, T, d = h.shape
         n = on.squeeze(-1).sum(1, keepdim=True).long()  # (K, 1) present, the agent included
         first = T - n
@@ -317,13 +324,28 @@ class Context(nn.Module):
             nxt = (first + (rel + hop) % n).unsqueeze(-1).expand(-1, -1, d)
             h = (h + mix(torch.cat([torch.gather(h, 1, prev), h, torch.gather(h, 1, nxt)], -1))) * on
             hop = 2 * hop
-        back = torch.gather(h, 1, torch.argsort(order, 1).unsqueeze(-1).expand(-1, -1, d))  # original order
-        return back[:, 0], back[:, 1:]
+        return h
+
+
+class Conv(nn.Module):
+    """Only neighbour layers (Context's, at +-1, +-2, +-4 .. places; five reach 31 places each side),
+    read out at the agent beside the mean over the present items: a dilated circular convolution over
+    the bearing order, a few tensor ops per layer and no step loop."""
+
+    def __init__(self, d: int, layers: int):
+        super().__init__()
+        self.context = Context(d, layers)
+
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        h, on, _, at = bearing_order(me, x, b, ok)
+        h = self.context.mixed(h, on)  # (K, T, d)
+        mean = h.sum(1) / on.sum(1)  # (K, d); zero where absent
+        return torch.cat([h[torch.arange(h.shape[0], device=h.device), at], mean], -1)  # (K, 2d)
 
 
 class Scan(nn.Module):
     """sigma and nu of arch "scan", for K agents at once; scriptable, so training and export share it.
-    The core (Halves, BiGRU or MinGRU) scans the items in bearing order and reads out at the agent."""
+    The core (Halves, BiGRU, MinGRU or Conv) scans the items in bearing order and reads out at the agent."""
 
     def __init__(self, cfg: Config):
         super().__init__()
@@ -337,7 +359,7 @@ class Scan(nn.Module):
         if cfg.scan_core == "bigru":
             self.core = BiGRU(d, cfg.scan_layers, cfg.scan_stride)
         else:
-            self.core = {"halves": Halves, "mingru": MinGRU}[cfg.scan_core](d, cfg.scan_layers)
+            self.core = {"halves": Halves, "mingru": MinGRU, "conv": Conv}[cfg.scan_core](d, cfg.scan_layers)
         self.nu = mlp(2 * F + 2 * d, H, 3, L)
 
     def decode(self, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
