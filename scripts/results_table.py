@@ -305,6 +305,7 @@ def shipped() -> list[str]:
 # Runs kept for the ablation (their manifests, copied into results/): name, what differs from the shipped recipe
 RUNS = [("run_halves-360_nodagger", "360°, w = 1, one-layer `halves` core, no DAgger, 2,500 steps"),
         ("run_bigru2-360_nodagger", "360°, w = 1, shipped core (2-layer `bigru`), no DAgger, 2,500 steps"),
+        ("run_conv5-360_nodagger", "360°, w = 1, `conv` core (5 neighbour layers), no DAgger, 2,500 steps"),
         ("run_bigru2s2-fov360-w1", "`fov360-w1`'s recipe with `--scan-stride 2` (38 CPU minutes, not 54)"),
         ("run_bigru2s2-fov180-w2", "`fov180-w2`'s recipe with `--scan-stride 2` (30 CPU minutes, not 42)")]
 

@@ -100,7 +100,8 @@ def quantize(x: torch.Tensor) -> torch.Tensor:
 def rotate_into(own: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     """Points (..., J, 2) in the frame where the agent at `own` (..., 2) sits on +x."""
     c, s = own[..., 0:1], own[..., 1:2]
-    return torch.stack([c * pts[..., 0] + s * pts[..., 1], -s * pts[..., 0] + c * pts[..., 1]], -1)
+    x, y = pts.unbind(-1)
+    return torch.stack([c * x + s * y, c * y - s * x], -1)
 
 
 def min_gru(k: torch.Tensor, v: torch.Tensor, on: torch.Tensor, heads: int) -> torch.Tensor:
@@ -314,16 +315,17 @@ class Context(nn.Module):
         """h (K, T, d) in bearing order, present (K, T, 1) where the present items are the last of T ->
         h with each layer's neighbours mixed in, the same order."""
         K, T, d = h.shape
-        n = on.squeeze(-1).sum(1, keepdim=True).long()  # (K, 1) present, the agent included
+        n = on.sum(1, keepdim=True).long()  # (K, 1, 1) present, the agent included
         first = T - n
-        pos = torch.arange(T, device=h.device).unsqueeze(0)  # (1, T)
-        rel = (pos - first).clamp_min(0)  # place among the present items
-        hop = 1
-        for mix in self.mix:
-            prev = (first + (rel - hop) % n).unsqueeze(-1).expand(-1, -1, d)
-            nxt = (first + (rel + hop) % n).unsqueeze(-1).expand(-1, -1, d)
-            h = (h + mix(torch.cat([torch.gather(h, 1, prev), h, torch.gather(h, 1, nxt)], -1))) * on
-            hop = 2 * hop
+        rel = (torch.arange(T, device=h.device).view(1, T, 1) - first).clamp_min(0)  # place among the present
+        hops = 2 ** torch.arange(len(self.mix), device=h.device)  # layer l mixes in the items at +-2^l places
+        offs = torch.stack([-hops, hops], 1).view(1, 1, -1)  # (1, 1, 2L): per layer back, then ahead
+        # Every layer's neighbours, found once: (L, K, 2T, d), the T behind, then the T ahead.
+        idx = (first + (rel + offs) % n).view(K, T, -1, 2).permute(2, 0, 3, 1).reshape(-1, K, 2 * T, 1)
+        idx = idx.expand(-1, -1, -1, d)
+        for i, mix in enumerate(self.mix):
+            g = torch.gather(h, 1, idx[i])  # (K, 2T, d)
+            h = (h + mix(torch.cat([g[:, :T], h, g[:, T:]], -1))) * on
         return h
 
 
@@ -376,17 +378,18 @@ class Scan(nn.Module):
                 intr_mask: torch.Tensor, vals: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
         """own (K, 2), rho (K, 2F), a = rho_a per intruder (K, M, F), intr (K, M, 2), intr_mask (K, M),
         vals (K, J, w) message values, msg_mask (K, J) -> logits (K, 3)."""
-        ri = rotate_into(own, intr)  # (K, M, 2) the agent on +x
-        items = [self.intr_in(torch.cat([a, ri / ri.norm(2, -1, True).clamp_min(1e-6)], -1))]  # (K, M, d)
-        bear = [torch.atan2(ri[..., 1], ri[..., 0])]  # (K, M) bearing relative to the agent, (-pi, pi]
-        valid = [intr_mask]
+        M = intr.shape[1]
+        pts, ok, f = intr, intr_mask, a[:, :0]  # (K, I, 2), (K, I): intruders, then heard teammates
         if self.width > 0:
             f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
-            ru = rotate_into(own, u)
-            items.append(self.mate_in(torch.cat([f, ru], -1)))
-            bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
-            valid.append(msg_mask)
-        x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
+            pts, ok = torch.cat([intr, u], 1), torch.cat([intr_mask, msg_mask], 1)
+        r = rotate_into(own, pts)  # (K, I, 2) the agent on +x
+        ri = r[:, :M]
+        x = self.intr_in(torch.cat([a, ri / ri.norm(2, -1, True).clamp_min(1e-6)], -1))  # (K, M, d)
+        if self.width > 0:
+            x = torch.cat([x, self.mate_in(torch.cat([f, r[:, M:]], -1))], 1)  # (K, I, d)
+        x_, y_ = r.unbind(-1)
+        b = torch.atan2(y_, x_)  # (K, I) bearing relative to the agent, (-pi, pi]
         me = self.self_in(rho)
         if len(self.context.mix) > 0:
             me, x = self.context(me, x, b, ok)
