@@ -49,7 +49,8 @@ def call_us(m, args, calls: int) -> float:
 FRESH = {"deepsets": {}, "halves": dict(arch="scan"), "halves-context3": dict(arch="scan", scan_context=3),
          "mingru-2": dict(arch="scan", scan_core="mingru", scan_layers=2),
          "bigru-2": dict(arch="scan", scan_core="bigru", scan_layers=2),
-         "bigru-2-stride2": dict(arch="scan", scan_core="bigru", scan_layers=2, scan_stride=2)}
+         "bigru-2-stride2": dict(arch="scan", scan_core="bigru", scan_layers=2, scan_stride=2),
+         "conv-5": dict(arch="scan", scan_core="conv", scan_layers=5)}
 
 
 def fresh_models(out: Path) -> list[Path]:

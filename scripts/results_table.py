@@ -118,7 +118,8 @@ STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, 15,001 steps (`fov360-
                                     "steps (the same recipe stopped short), clean links"),
          ("sizes_fov360-w1", "the same for 6,800 steps (`fov360-w1`), clean links"),
          ("dropcheck_fov360-w1_0.3", "the same scan model at 30 % message drop"),
-         ("dropcheck_fov360-w1-drop30_0.3", "+ comm-dropout 0.3 in training (`fov360-w1-drop30`), at 30 % drop")]
+         ("dropcheck_cd0.3_0.3", "+ comm-dropout 0.3 in training, at 30 % drop"),
+         ("dropcheck_fov360-w1-drop30_0.3", "comm-dropout 0.5 in training instead (`fov360-w1-drop30`), at 30 % drop")]
 
 
 def steps() -> list[str]:
@@ -268,7 +269,8 @@ def cores() -> list[str]:
              ("mingru-2", "mingru-2", "mingru: 2 bidirectional minGRU layers, no step loop"),
              ("mingru-3", "mingru-3", "mingru, 3 layers"),
              ("bigru-2", "bigru-2", "bigru: 2 bidirectional GRU layers (the shipped core)"),
-             ("bigru-2-stride2", "bigru-2-stride2", "bigru, stride 2: neighbours in pairs, half the steps")]
+             ("bigru-2-stride2", "bigru-2-stride2", "bigru, stride 2: neighbours in pairs, half the steps"),
+             ("conv-5", "conv-5", "conv: 5 neighbour layers (+-1 .. +-16), no step loop")]
     out = head(["core (d = 64)", "fit, 500 steps: n = 3 / 6 / 9", "1,000 steps", "psi + mu, µs", "x Deep-Sets"], 4)
     base = cost.get("deepsets")
     if base:

@@ -15,5 +15,6 @@ mkdir -p runs
 # 5,000 and ships from that run.
 one fov360-w1 "--iters 6800 --probe-every 3400 --fov 360 --width 1" &
 one fov180-w2 "--iters 5000 --probe-every 2500 --fov 180 --width 2" &
-one fov360-w1-drop30 "--iters 6800 --probe-every 3400 --fov 360 --width 1 --comm-dropout 0.3" &
+# fov360-w1-drop30 is for links that drop 30 %: trained at 0.5, it kept more at 30 % drop than trained at 0.3.
+one fov360-w1-drop30 "--iters 6800 --probe-every 3400 --fov 360 --width 1 --comm-dropout 0.5" &
 wait
