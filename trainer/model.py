@@ -378,18 +378,17 @@ class Scan(nn.Module):
                 intr_mask: torch.Tensor, vals: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
         """own (K, 2), rho (K, 2F), a = rho_a per intruder (K, M, F), intr (K, M, 2), intr_mask (K, M),
         vals (K, J, w) message values, msg_mask (K, J) -> logits (K, 3)."""
-        M = intr.shape[1]
-        pts, ok, f = intr, intr_mask, a[:, :0]  # (K, I, 2), (K, I): intruders, then heard teammates
+        ri = rotate_into(own, intr)  # (K, M, 2) the agent on +x
+        items = [self.intr_in(torch.cat([a, ri / ri.norm(2, -1, True).clamp_min(1e-6)], -1))]  # (K, M, d)
+        bear = [torch.atan2(ri[..., 1], ri[..., 0])]  # (K, M) bearing relative to the agent, (-pi, pi]
+        valid = [intr_mask]
         if self.width > 0:
             f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
-            pts, ok = torch.cat([intr, u], 1), torch.cat([intr_mask, msg_mask], 1)
-        r = rotate_into(own, pts)  # (K, I, 2) the agent on +x
-        ri = r[:, :M]
-        x = self.intr_in(torch.cat([a, ri / ri.norm(2, -1, True).clamp_min(1e-6)], -1))  # (K, M, d)
-        if self.width > 0:
-            x = torch.cat([x, self.mate_in(torch.cat([f, r[:, M:]], -1))], 1)  # (K, I, d)
-        x_, y_ = r.unbind(-1)
-        b = torch.atan2(y_, x_)  # (K, I) bearing relative to the agent, (-pi, pi]
+            ru = rotate_into(own, u)
+            items.append(self.mate_in(torch.cat([f, ru], -1)))
+            bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
+            valid.append(msg_mask)
+        x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
         me = self.self_in(rho)
         if len(self.context.mix) > 0:
             me, x = self.context(me, x, b, ok)
