@@ -1,7 +1,8 @@
-"""One defender as the runtime plays it (DESIGN.md section 6), without the process around it.
+"""One defender as the runtime plays it (docs/design.md, section 6), without the process around it.
 
 An Agent holds everything that makes a defender itself on the wire and in reports: its id, its
-inbound emulated links (agentnet.link, seeded per (sender, receiver)), the teammates it hears alive,
+inbound emulated links (agentnet.link.Inbound: their fates, delayed copies and counters), the game and
+step each tick belongs to (the links' draws are keyed by them), the teammates it hears alive,
 the ctl snapshot it plays under, its message box, its counters and its end-of-game report. It opens
 no Zenoh session and calls no network: the Container (agentnet/container.py) that hosts it, alone or
 with others in one process, feeds it what arrives, runs psi and mu for all its agents in batches, and
@@ -20,8 +21,6 @@ Every method runs under the container's lock.
 
 from __future__ import annotations
 
-import heapq
-import itertools
 import logging
 import time
 from collections import Counter
@@ -77,8 +76,8 @@ class Agent:
         self.cpu0: float | None = None  # process CPU time at the run's first observation
         self.last_tick = self.game = -1
         self.box: dict[int, dict[int, bytes]] = {}  # tick -> sender -> message (pruning touches a few ticks)
-        self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
-        self.order = itertools.count()  # n: ties in the heap go in arrival order
+        self.starts: list[tuple[int, int]] = []  # (first tick, game index) of the latest games, newest last
+        self.inbound.clear()
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
         self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
         self.next_obs: wire.Obs | None = None  # an observation for the container to take
@@ -143,6 +142,7 @@ class Agent:
             self._state(m)
         elif kind == "start":  # ticks run on across games, so nothing needs clearing
             log.debug("agent %d: game %s starts", self.id, m.get("game"))
+            self._game_start(m.get("tick"), m.get("index"))
             self.want_msgs, self.start_ack = True, m.get("game")
         elif kind == "out":
             if self.id in m.get("ids", ()):
@@ -153,6 +153,23 @@ class Agent:
         elif kind == "shutdown":
             log.info("agent %d: simulator shutdown", self.id)
             self.shutdown = True
+
+    def _game_start(self, tick, index) -> None:
+        """A game (index `index`) starts at `tick`: the links key the messages of its ticks by (index, step)."""
+        if not (wire._is_int(tick) and wire._is_int(index) and tick >= 0 and index >= 0):
+            if tick is not None or index is not None:
+                self.drop("malformed", f"game start tick {tick!r} index {index!r}")
+            return
+        if (tick, index) not in self.starts:
+            self.starts = [*self.starts[-3:], (tick, index)]
+            self.starts.sort()
+
+    def game_step(self, tick: int) -> tuple[int, int]:
+        """The (game index, step within it) of `tick`; (0, tick) before any game is known."""
+        for first, index in reversed(self.starts):
+            if tick >= first:
+                return index, tick - first
+        return 0, tick
 
     def _state(self, m: dict) -> None:
         """A full ctl snapshot from the simulator: protocol, links, run id."""
@@ -173,10 +190,13 @@ class Agent:
             return
         if m.get("run") != self.run_id:
             self.run_id = m.get("run")
-            self._new_run()
             self.inbound = Inbound(self.id, seed, base, rules)
+            self._new_run()
         else:
             self.inbound.configure(base, rules, seed)
+        start = m.get("game_start")
+        if isinstance(start, list) and len(start) == 2:
+            self._game_start(*start)
         self.state_seq = m["seq"]
         self.proto = proto
         log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
@@ -283,17 +303,15 @@ class Agent:
         if tick < self.last_tick - self.proto.max_age or tick > self.last_tick + 1000:
             self.drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
             return
-        copies = self.inbound.link(s).offer(tick)
-        if not copies:
+        game, step = self.game_step(tick)
+        now = self.inbound.offer(s, game, step, tick, m, arrived)
+        if now is None:
             self.drop("link_drop", f"msg from {s} tick {tick}")
             self._lose(s, tick)
             return
-        for d in copies:
-            if d == 0.0:
-                self._deliver(s, tick, m)
-            else:
-                heapq.heappush(self.pending, (arrived + d, next(self.order), s, tick, m))
-        if self.pending and self.proto.mode == "lockstep" and tick == self.tick and self.obs is not None:
+        for _ in range(now):
+            self._deliver(s, tick, m)
+        if self.inbound.pending and self.proto.mode == "lockstep" and tick == self.tick and self.obs is not None:
             self._late_pending(time.monotonic())
 
     def _lose(self, s: int, tick: int) -> None:
@@ -321,20 +339,12 @@ class Agent:
 
     def _late_pending(self, now: float) -> None:
         """Lockstep: a delayed copy due after this tick's deadline will be late; count it now."""
-        keep = []
-        for item in self.pending:
-            due, _, s, tick, _m = item
-            if tick == self.tick and due > self.deadline:
-                self.drop("late", f"msg from {s} tick {tick} (due {1000 * (due - now):.1f} ms from now)")
-                self._lose(s, tick)
-            else:
-                keep.append(item)
-        if len(keep) != len(self.pending):
-            self.pending = keep
-            heapq.heapify(self.pending)
+        for s in self.inbound.late(self.tick, self.deadline):
+            self.drop("late", f"msg from {s} tick {self.tick} (due after the deadline)")
+            self._lose(s, self.tick)
 
     def next_timer(self) -> float:
-        t = self.pending[0][0] if self.pending else float("inf")
+        t = self.inbound.next_due()
         if self.obs is not None and self.waiting:
             t = min(t, self.deadline)
         if self.held_obs is not None:
@@ -342,8 +352,7 @@ class Agent:
         return t
 
     def timers(self, now: float) -> None:
-        while self.pending and self.pending[0][0] <= now:
-            _, _, s, tick, m = heapq.heappop(self.pending)
+        for s, tick, m in self.inbound.due(now):
             self._deliver(s, tick, m)
         if self.held_obs is not None and self.held_obs[0] <= now:
             o, self.held_obs = self.held_obs[1], None

@@ -1,71 +1,22 @@
-"""Lossy-link emulation (DESIGN.md section 6), applied where a message arrives.
+"""The runtime's emulated links (docs/design.md, section 6), applied where a message arrives.
 
-Radio loss is per receiver, so a link is one (sender -> receiver) pair with its own seeded draws: a
-run is reproducible and one link's losses do not shift another's. Per message, a link
-decides drop or deliver, the delay (latency + uniform jitter), a duplicate copy, and a reorder
-(the message is held back `reorder_ms` so later ones overtake it).
-
-Loss models:
-    independent   each message is dropped with probability `drop`
-    gilbert       Gilbert-Elliott: a good state that delivers and a bad state that drops; the chain
-                  is set so the long-run loss rate is `drop` and a loss burst lasts `burst` messages
-                  on average (p_bad->good = 1/burst, p_good->bad = drop/(1-drop)/burst).
-A partition is drop 1.0 between groups.
+What a link does to a message (loss, bursts, duplicates, delays) is decided by sim.link, the project's
+one link model, keyed by (link seed, game index, step within the game, sender, receiver): a lockstep run
+draws the very deliveries `trainer eval` draws for the same games. This module keeps what only the
+runtime has: per-link rules and mid-run faults (a partition is drop 1.0 between groups), the wall-clock
+timers of delayed copies, and the counters of every link.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+import heapq
+import itertools
+from dataclasses import replace
 
-LOSS_MODELS = ("independent", "gilbert")
+from sim import link as model
+from sim.link import LOSS_MODELS, LinkSpec
 
-
-@dataclass(frozen=True)
-class LinkSpec:
-    drop: float = 0.0  # long-run probability that a message is lost
-    loss: str = "independent"  # or "gilbert"
-    burst: float = 1.0  # gilbert: mean loss-burst length, in messages
-    latency_ms: float = 0.0
-    jitter_ms: float = 0.0  # delay is uniform in latency +- jitter (never below 0)
-    duplicate: float = 0.0  # probability of a second copy
-    reorder: float = 0.0  # probability that a message is held back by reorder_ms
-    reorder_ms: float = 20.0
-
-    def validate(self, where: str = "link") -> LinkSpec:
-        """Raise ValueError naming the field (`where`.field) for a bad value."""
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "loss":
-                if v not in LOSS_MODELS:
-                    raise ValueError(f"{where}.loss must be one of {', '.join(LOSS_MODELS)}, got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-                raise ValueError(f"{where}.{f.name} must be a number, got {v!r}")
-        for name in ("drop", "duplicate", "reorder"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{where}.{name} must be in [0, 1], got {getattr(self, name)!r}")
-        for name in ("latency_ms", "jitter_ms", "reorder_ms"):
-            if not 0.0 <= getattr(self, name) <= 60_000:
-                raise ValueError(f"{where}.{name} must be in [0, 60000] ms, got {getattr(self, name)!r}")
-        if self.burst < 1.0:
-            raise ValueError(f"{where}.burst must be >= 1 message, got {self.burst!r}")
-        if self.loss == "gilbert" and self.drop < 1.0 and self.drop / (1.0 - self.drop) > self.burst:
-            need = self.drop / (1.0 - self.drop)
-            raise ValueError(f"{where}.burst must be >= drop/(1-drop) = {need:.3g} for gilbert loss at "
-                             f"drop {self.drop}, got {self.burst!r}")
-        return self
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict, where: str = "link") -> LinkSpec:
-        names = {f.name for f in fields(cls)}
-        for k in d:
-            if k not in names:
-                raise ValueError(f"{where}.{k} is not a link setting (known: {', '.join(sorted(names))})")
-        return cls(**d).validate(where)
-
+__all__ = ["LOSS_MODELS", "LinkSpec", "Link", "Inbound", "resolve", "check_rules"]
 
 RULE_KEYS = ("from", "to")
 
@@ -98,34 +49,15 @@ def check_rules(rules: list, where: str = "links") -> list[dict]:
     return rules
 
 
-_M64 = (1 << 64) - 1
 AT_ONCE = (0.0,)  # Link.offer: one copy, no delay
 
 
-def _mix(x: int) -> int:
-    """splitmix64's finalizer: a well-spread 64-bit hash."""
-    x = (x + 0x9E3779B97F4A7C15) & _M64
-    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
-    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
-    return x ^ (x >> 31)
-
-
 class Link:
-    """One emulated (sender -> receiver) link.
-
-    Every random draw is a hash of (seed, sender, receiver, tick, draw), so the fate of the message of
-    tick t never depends on which other messages the receiver happened to see (a consumed or restarted
-    agent, a late joiner). The Gilbert-Elliott chain steps once per tick, over skipped ticks too.
-    """
-
-    CATCH_UP = 10_000  # a chain further behind than this restarts from its long-run state
+    """One emulated (sender -> receiver) link: sim.link's fates and this link's counters."""
 
     def __init__(self, spec: LinkSpec, seed: int, sender: int, receiver: int):
+        self.fate = model.Link(spec, seed, sender, receiver)
         self.spec = spec  # sets self.clean too
-        self.key = _mix(_mix(_mix(seed & _M64) ^ (sender + 1)) ^ (receiver + 1) << 8)
-        self.bad = False  # Gilbert-Elliott state at state_tick
-        self.state_tick = -1
-        self.auto = 0  # the next tick for offer() calls that give none
         self.offered = 0
         self.dropped = 0
         self.duplicated = 0
@@ -133,69 +65,32 @@ class Link:
 
     @property
     def spec(self) -> LinkSpec:
-        return self._spec
+        return self.fate.spec
 
     @spec.setter
     def spec(self, spec: LinkSpec) -> None:
-        self._spec = spec
+        # A changed link draws as if it had always had the new spec (its chain restarts from the game's start).
+        self.fate.spec, self.fate.at = spec, -1
         # A perfect link (most of them, most runs) delivers one copy at once without a draw.
-        self.clean = not (spec.drop or spec.latency_ms or spec.jitter_ms or spec.reorder or spec.duplicate)
+        self.clean = not spec.drop and spec.instant
 
-    def _u(self, tick: int, draw: int) -> float:
-        return _mix(self.key ^ _mix((tick << 4) + draw)) / 18446744073709551616.0  # 2**64
-
-    def _lost(self, tick: int) -> bool:
-        s = self.spec
-        if s.loss == "independent":
-            return s.drop > 0.0 and self._u(tick, 0) < s.drop  # a clean link needs no draw (u < 0 never holds)
-        if s.drop >= 1.0 or s.drop <= 0.0:
-            self.bad, self.state_tick = s.drop >= 1.0, max(self.state_tick, tick)
-            return self.bad
-        if tick > self.state_tick:
-            go_bad, stay_bad = s.drop / (1.0 - s.drop) / s.burst, 1.0 - 1.0 / s.burst
-            first = max(self.state_tick + 1, tick - self.CATCH_UP)
-            if first > self.state_tick + 1:
-                self.bad = self._u(first, 1) < s.drop
-            for t in range(first, tick + 1):
-                self.bad = self._u(t, 0) < (stay_bad if self.bad else go_bad)
-            self.state_tick = tick
-        return self.bad
-
-    def _delay(self, tick: int, copy: int) -> float:
-        s = self.spec
-        d = s.latency_ms
-        if s.jitter_ms:
-            d += (2.0 * self._u(tick, 2 + 2 * copy) - 1.0) * s.jitter_ms
-        if s.reorder and self._u(tick, 3 + 2 * copy) < s.reorder:
-            d += s.reorder_ms
-        return max(d, 0.0) / 1000.0
-
-    def offer(self, tick: int | None = None) -> tuple[float, ...]:
-        """The message of `tick` arrives: the delays (s) of the copies to deliver; () when it is lost."""
-        if tick is None:
-            tick = self.auto
-        self.auto = tick + 1
+    def offer(self, game: int, step: int) -> tuple[float, ...]:
+        """The message of `step` of game `game` arrives: the delays (s) of its copies; () when it is lost."""
         self.offered += 1
         if self.clean:
-            if self._spec.loss != "independent":
-                self._lost(tick)  # keeps the chain's state in step (never a loss at drop 0)
             return AT_ONCE
         self.expected += self.spec.drop
-        if self._lost(tick):
+        copies = self.fate.copies(game, step)
+        if not copies:
             self.dropped += 1
-            return ()
-        s = self.spec
-        if not (s.latency_ms or s.jitter_ms or s.reorder or s.duplicate):
-            return AT_ONCE  # no extra draws
-        copies = (self._delay(tick, 0),)
-        if s.duplicate and self._u(tick, 1) < s.duplicate:
+        elif len(copies) > 1:
             self.duplicated += 1
-            copies += (self._delay(tick, 1),)
         return copies
 
 
 class Inbound:
-    """All links into one receiver: a default spec plus rules, links made on first use."""
+    """All links into one receiver (a default spec plus rules; links made on first use) and the delayed
+    copies on their way through them."""
 
     def __init__(self, receiver: int, seed: int = 0, base: LinkSpec | None = None, rules: list[dict] | None = None):
         self.receiver = receiver
@@ -203,9 +98,11 @@ class Inbound:
         self.base = base or LinkSpec()
         self.rules = rules or []
         self.links: dict[int, Link] = {}
+        self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
+        self.order = itertools.count()  # n: ties in the heap go in arrival order
 
     def configure(self, base: LinkSpec, rules: list[dict], seed: int | None = None) -> None:
-        """New settings; existing links keep their chain state and counters (a mid-run change)."""
+        """New settings; existing links keep their counters (a mid-run change)."""
         self.base, self.rules = base, rules
         if seed is not None and seed != self.seed:
             self.seed, self.links = seed, {}
@@ -218,6 +115,43 @@ class Inbound:
             link = Link(resolve(self.base, self.rules, sender, self.receiver), self.seed, sender, self.receiver)
             self.links[sender] = link
         return link
+
+    def offer(self, sender: int, game: int, step: int, tick: int, msg: bytes, arrived: float) -> int | None:
+        """sender's message of `tick` (step `step` of game index `game`) arrives at `arrived` (monotonic s):
+        None when its link loses it, else how many copies arrive now (the rest wait for `due`)."""
+        copies = self.link(sender).offer(game, step)
+        if not copies:
+            return None
+        now = 0
+        for d in copies:
+            if d == 0.0:
+                now += 1
+            else:
+                heapq.heappush(self.pending, (arrived + d, next(self.order), sender, tick, msg))
+        return now
+
+    def next_due(self) -> float:
+        return self.pending[0][0] if self.pending else float("inf")
+
+    def due(self, now: float) -> list[tuple[int, int, bytes]]:
+        """The delayed copies due by `now`: (sender, tick, message), in order of arrival."""
+        out = []
+        while self.pending and self.pending[0][0] <= now:
+            _, _, s, tick, m = heapq.heappop(self.pending)
+            out.append((s, tick, m))
+        return out
+
+    def late(self, tick: int, deadline: float) -> list[int]:
+        """Lockstep: the senders of the delayed copies of `tick` due after `deadline` (one per copy), taken
+        off the queue: they will be late."""
+        late = [item for item in self.pending if item[3] == tick and item[0] > deadline]
+        if late:
+            self.pending = [item for item in self.pending if not (item[3] == tick and item[0] > deadline)]
+            heapq.heapify(self.pending)
+        return [item[2] for item in late]
+
+    def clear(self) -> None:
+        self.pending = []
 
     def stats(self) -> dict:
         offered = sum(x.offered for x in self.links.values())

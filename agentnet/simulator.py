@@ -1,11 +1,11 @@
-"""The simulator service (DESIGN.md sections 6-7): seeded games played with agent processes over Zenoh.
+"""The simulator service (docs/design.md, sections 6-7): seeded games played with agent processes over Zenoh.
 
 Plays game i of size n under seed S (sim.game.initial_states, the same games as trainer eval), one
 game at a time. Each tick it publishes every defender in play its observation (exactly
 sim.observe.observe, as float32) on obs/<id>, collects act/<id> (a missing action is hold), steps the
 game and tells consumed defenders they are out (ctl). Liveliness shows deaths and joins. It measures
 steps/s and per-step latency, gathers the agents' message counters, and returns the results dict of
-DESIGN.md section 7 with the expert's captures on the same games beside the team's.
+docs/design.md, section 7 with the expert's captures on the same games beside the team's.
 
 Modes: lockstep (wait for every live agent's action, up to a deadline; reproducible) and realtime
 (step at a fixed rate with whatever actions arrived).
@@ -114,6 +114,7 @@ class SimService:
         self.rt_next: float | None = None  # realtime: when the next tick goes out
         self.game = -1
         self.game_step = 0
+        self.game_start: list[int] | None = None  # [first tick, index] of the game being played
         self.link = dict(cfg.link)
         self.links = list(cfg.links)
 
@@ -191,7 +192,8 @@ class SimService:
         self.need_state = False
         self.ctl_seq = self._ctl("state", run=self.run_id, mode=c.mode, comm_deadline_ms=c.comm_deadline_ms,
                                  max_age=c.max_age, link=self.link, links=self.links,
-                                 link_seed=c.seed if c.link_seed is None else c.link_seed)
+                                 link_seed=c.seed if c.link_seed is None else c.link_seed,
+                                 game_start=self.game_start)
 
     def set_links(self, link: dict | None = None, links: list | None = None) -> None:
         """Change the agents' link settings from the next tick on (a fault)."""
@@ -263,7 +265,9 @@ class SimService:
         for g, index in enumerate(indices):
             state = initial_states(c.n, c.seed, [index])
             self.game, self.game_step = g, 0
-            self._ctl("start", game=g, index=index, n=c.n)
+            # The links key a message by (game index, step), so agents learn which tick is the game's first.
+            self.game_start = [self.tick + 1, index]
+            self._ctl("start", game=g, index=index, n=c.n, tick=self.tick + 1)
             self._wait_start(g)
             self.rt_next = None
             frames = [self._frame(state)] if c.record else None
@@ -360,16 +364,17 @@ class SimService:
             with self.cv:
                 self.cv.wait_for(lambda: len(self.acts) >= len(self.awaited), timeout=self.rt_next - t0)
                 latency = time.monotonic() - t0
-        with self.cv:
+        with self.cv:  # the counters and events are shared with the callbacks: updated under this one lock
             acts = dict(self.acts)
             missing = self.awaited - set(acts)
             self.awaited = set()
+            if missing:
+                self.drops["missing_act"] += len(missing)
+                self.missing.update(missing)
+                if len(self.events) < 200:
+                    self.events.append({"event": "no_action", "agents": sorted(missing), "tick": tick,
+                                        "game": self.game, "step": self.game_step})
         if missing:
-            self.drops["missing_act"] += len(missing)
-            self.missing.update(missing)
-            if len(self.events) < 200:
-                self.events.append({"event": "no_action", "agents": sorted(missing), "tick": tick, "game": self.game,
-                                    "step": self.game_step})
             log.debug("tick %d: no action from %s (hold)", tick, sorted(missing))
         a = np.zeros((1, c.n), np.int64)
         for i, v in acts.items():
@@ -394,7 +399,8 @@ class SimService:
         c = self.cfg
         reps = self.reports
         tot = Counter()
-        drops = Counter(self.drops)
+        with self.cv:  # a late action may still be counted on zenoh's thread
+            drops = Counter(self.drops)
         for r in reps.values():
             for key in ("sent", "sent_bytes", "delivered", "link_offered", "link_dropped", "link_duplicated"):
                 tot[key] += int(r.get(key, 0))

@@ -1,4 +1,4 @@
-"""Baseline defender policies on observations (DESIGN.md section 8).
+"""Baseline defender policies on observations (docs/design.md, section 8).
 
 Each is a team-level callable `policy(obs: Observation) -> actions (B, N)` in which agent
 i uses only its own observation (and, for `engineered`, its teammates' 1-byte messages).
@@ -33,12 +33,11 @@ def quantize_angle(phi: np.ndarray) -> np.ndarray:
     return np.round(np.mod(phi, 2 * np.pi) / (2 * np.pi) * 256).astype(np.int64) % 256
 
 
-def engineered(obs: Observation, drop: float = 0.0, rng: np.random.Generator | None = None,
-               eps: float = EPS) -> np.ndarray:
+def engineered(obs: Observation, eps: float = EPS) -> np.ndarray:
     """Hand-designed messages: each defender broadcasts its angle in one byte; each agent
     rebuilds the team from what it heard and runs the expert on what it knows (its own
-    exact position, the decoded teammates, the intruders it sees). `drop` loses each
-    received message (not the agent's own) with that probability."""
+    exact position, the decoded teammates, the intruders it sees). The messages that arrive
+    are the links' (obs.heard, from sim.link), all of them when it is None."""
     B, N, M, _ = obs.intr.shape
     phi = np.arctan2(obs.own[..., 1], obs.own[..., 0])
     heard_phi = quantize_angle(phi) * (2 * np.pi / 256)  # (B, N): what goes on the wire
@@ -46,10 +45,9 @@ def engineered(obs: Observation, drop: float = 0.0, rng: np.random.Generator | N
     team = np.broadcast_to(heard_phi[:, None, :], (B, N, N)).copy()
     eye = np.eye(N, dtype=bool)[None]
     team = np.where(eye, phi[:, :, None], team)  # its own angle is exact
-    heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N)).copy()
-    if drop > 0:
-        rng = rng or np.random.default_rng(0)
-        heard &= eye | (rng.random((B, N, N)) >= drop)
+    heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N))
+    if obs.heard is not None:
+        heard = heard & obs.heard
     act, _ = expert_actions(
         team.reshape(B * N, N), np.where(obs.intr_mask[..., None], obs.intr, 2.0).reshape(B * N, M, 2),
         heard.reshape(B * N, N), obs.intr_mask.reshape(B * N, M), eps=eps, hold_tol=HOLD_TOL,

@@ -1,4 +1,4 @@
-"""Observations, the paper's y_i (DESIGN.md section 4).
+"""Observations, the paper's y_i (docs/design.md, section 4).
 
 Defender i knows its own (x, y) and the (x, y) of the intruders it sees:
     360 deg: every intruder still in play;
@@ -22,6 +22,9 @@ class Observation:
     intr: np.ndarray  # (B, N, M, 2)
     intr_mask: np.ndarray  # (B, N, M)
     agent_mask: np.ndarray  # (B, N)
+    # (B, N_recv, N_send) bool: which teammates' messages of this step the links deliver (sim.link),
+    # own always; None: every message arrives. Senders not in play send nothing, whatever it says.
+    heard: np.ndarray | None = None
 
 
 def check_fov(fov: int) -> int:

@@ -9,6 +9,7 @@ import numpy as np
 
 from sim.expert import expert_actions
 from sim.game import DT, MAX_TIME, State, initial_states, step
+from sim.link import LinkSpec, TeamLinks
 from sim.observe import Observation, check_fov, observe
 from sim.oneonone import EPS
 
@@ -32,10 +33,12 @@ def expert_policy(s: State, eps: float = EPS) -> np.ndarray:
 
 
 def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
-         max_time: float = MAX_TIME, record: bool = False, eps: float = EPS) -> Result:
+         max_time: float = MAX_TIME, record: bool = False, eps: float = EPS,
+         link: LinkSpec | None = None, link_seed: int = 0, indices=None) -> Result:
     """Play the games in `state` to the end. `policy` is "expert" (full state) or a
     team-level callable on observations. Finished games leave the batch, so cost follows
-    the games still running."""
+    the games still running. With `link`, each step's observations say which messages arrive
+    (Observation.heard, drawn by sim.link for game `indices[g]` under `link_seed`)."""
     check_fov(fov)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0, got {dt}")
@@ -49,14 +52,21 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     if record:
         traj = {k: [getattr(state, k).copy()] for k in ("phi", "d_alive", "p", "i_alive")}
     live = np.flatnonzero(~state.done)
-    for _ in range(int(round(max_time / dt))):
+    links = None
+    if link is not None and not isinstance(policy, str):
+        games = np.arange(G) if indices is None else np.asarray(indices)
+        links = TeamLinks(link, link_seed, games, state.phi.shape[1])
+    for k in range(int(round(max_time / dt))):
         if live.size == 0:
             break
         s = state.take(live)
         if policy == "expert":
             act = expert_policy(s, eps)
         else:
-            act = np.asarray(policy(observe(s.phi, s.d_alive, s.p, s.i_alive, fov)))
+            obs = observe(s.phi, s.d_alive, s.p, s.i_alive, fov)
+            if links is not None:
+                obs.heard = links.heard(k, live)
+            act = np.asarray(policy(obs))
         step(s, act, dt, eps)
         for k in ("phi", "d_alive", "p", "i_alive", "captures", "breaches"):
             getattr(state, k)[live] = getattr(s, k)
@@ -72,10 +82,13 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
 
 def rollout(n: int, seed: int, games: int | None = None, indices=None,
             policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
-            max_time: float = MAX_TIME, record: bool = False, eps: float = EPS) -> Result:
-    """Play seeded n vs n games (indices 0..games-1, or `indices`) to the end."""
+            max_time: float = MAX_TIME, record: bool = False, eps: float = EPS,
+            link: LinkSpec | None = None, link_seed: int | None = None) -> Result:
+    """Play seeded n vs n games (indices 0..games-1, or `indices`) to the end; with `link`, messages
+    go through sim.link's links, seeded by `link_seed` (default: the game seed, as the runtime does)."""
     if indices is None:
         if games is None or games < 0:
             raise ValueError("give games >= 0 or indices")
         indices = np.arange(games)
-    return play(initial_states(n, seed, indices), policy, fov, dt, max_time, record, eps)
+    return play(initial_states(n, seed, indices), policy, fov, dt, max_time, record, eps, link,
+                seed if link_seed is None else link_seed, indices)

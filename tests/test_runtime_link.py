@@ -1,4 +1,4 @@
-"""Lossy-link emulation (agentnet.link): measured behaviour matches the configured one, seeded."""
+"""Lossy-link emulation (agentnet.link over sim.link): measured behaviour matches the configured one, seeded."""
 
 import pytest
 
@@ -10,7 +10,7 @@ N = 20000
 
 def run(spec: LinkSpec, n: int = N, seed: int = 1) -> tuple[Link, list]:
     link = Link(spec.validate(), seed, 0, 1)
-    return link, [link.offer() for _ in range(n)]
+    return link, [link.offer(0, t) for t in range(n)]
 
 
 @pytest.mark.parametrize("drop", [0.0, 0.1, 0.3, 0.5, 0.9, 1.0])
@@ -54,7 +54,7 @@ def test_latency_jitter_duplicate_reorder():
 def test_seeded_and_independent_per_link():
     def pattern(seed, sender):
         link = Link(LinkSpec(drop=0.5), seed, sender, 1)
-        return [bool(link.offer()) for _ in range(200)]
+        return [bool(link.offer(0, t)) for t in range(200)]
 
     assert pattern(7, 0) == pattern(7, 0)
     assert pattern(7, 0) != pattern(7, 2)
@@ -63,11 +63,13 @@ def test_seeded_and_independent_per_link():
 
 @pytest.mark.parametrize("spec", [LinkSpec(drop=0.4), LinkSpec(drop=0.4, loss="gilbert", burst=4.0),
                                   LinkSpec(drop=0.2, jitter_ms=5, duplicate=0.3)])
-def test_a_ticks_fate_does_not_depend_on_other_messages(spec):
-    """A receiver that misses some ticks (consumed, restarted, joined late) sees the same fate for the rest."""
+def test_a_steps_fate_does_not_depend_on_other_messages(spec):
+    """A receiver that misses some steps (consumed, restarted, joined late) sees the same fate for the rest,
+    and a game's fates do not depend on the games played before it."""
     every, some = Link(spec, 3, 1, 2), Link(spec, 3, 1, 2)
-    all_ticks = {t: every.offer(t) for t in range(300)}
-    assert all(some.offer(t) == all_ticks[t] for t in range(0, 300, 7))
+    all_steps = {(g, t): every.offer(g, t) for g in (4, 5) for t in range(300)}
+    assert all(some.offer(5, t) == all_steps[5, t] for t in range(0, 300, 7))
+    assert [all_steps[4, t] for t in range(300)] != [all_steps[5, t] for t in range(300)]
 
 
 def test_rules_partitions_and_mid_run_change():
@@ -76,10 +78,10 @@ def test_rules_partitions_and_mid_run_change():
     assert resolve(LinkSpec(drop=0.1), rules, 0, 2).drop == 1.0
     assert resolve(LinkSpec(drop=0.1), rules, 3, 1).drop == 1.0
     inbound = Inbound(2, seed=3)
-    assert all(inbound.link(0).offer() for _ in range(50))
+    assert all(inbound.link(0).offer(0, t) for t in range(50))
     inbound.configure(LinkSpec(), rules)
-    assert not any(inbound.link(0).offer() for _ in range(50))
-    assert all(inbound.link(3).offer() for _ in range(50))
+    assert not any(inbound.link(0).offer(0, t) for t in range(50, 100))
+    assert all(inbound.link(3).offer(0, t) for t in range(50))
     st = inbound.stats()
     assert (st["offered"], st["dropped"], st["per_sender"]["0"]) == (150, 50, [100, 50])
 

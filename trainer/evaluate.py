@@ -2,7 +2,9 @@
 
 A learned policy runs its exported psi/mu per agent, batched over every agent of every game:
 psi on each agent's own observation, then mu on that observation and the messages it heard
-(its own always; a teammate's unless the link dropped it). This is what the daemons run.
+(its own always; a teammate's unless the link lost it). This is what the daemons run. Message loss
+is drawn by sim.link, seeded like the runtime's links (link seed = game seed), so a lockstep run
+plays the games evaluated here, lossy links included.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 import torch
 
 from sim.baselines import engineered, greedy
+from sim.link import LinkSpec
 from sim.observe import Observation
 from sim.rollout import rollout
 
@@ -34,10 +37,9 @@ def parse_sizes(text: str) -> list[int]:
     return sorted(set(sizes))
 
 
-def team_policy(psi: Callable, mu: Callable, drop: float = 0.0, seed: int = 0) -> Callable:
-    """Team-level callable over Observation running psi/mu per agent, batched.
-    `drop` loses each received teammate message independently (per receiver)."""
-    rng = np.random.default_rng(seed)
+def team_policy(psi: Callable, mu: Callable) -> Callable:
+    """Team-level callable over Observation running psi/mu per agent, batched; an agent hears the
+    messages obs.heard says arrived (every teammate's when it is None)."""
 
     @torch.no_grad()
     def policy(obs: Observation) -> np.ndarray:
@@ -49,32 +51,33 @@ def team_policy(psi: Callable, mu: Callable, drop: float = 0.0, seed: int = 0) -
         msg = psi(own, intr, seen)  # (K, w) uint8
         w = msg.shape[-1]
         team = msg.reshape(B, 1, N, w).expand(B, N, N, w).reshape(K, N, w)
-        heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N)).copy()  # (B, recv, send)
-        if drop > 0:
-            heard &= np.eye(N, dtype=bool)[None] | (rng.random((B, N, N)) >= drop)
-        act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(heard).reshape(K, N))
+        heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N))  # (B, recv, send)
+        if obs.heard is not None:
+            heard = heard & obs.heard
+        act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(np.ascontiguousarray(heard)).reshape(K, N))
         return np.where(obs.agent_mask, act.numpy().reshape(B, N), 0)
 
     return policy
 
 
-def baseline_policy(name: str, drop: float = 0.0, seed: int = 0):
+def baseline_policy(name: str):
     if name == "expert":
         return "expert"
     if name == "greedy":
         return greedy
     if name == "engineered":
-        rng = np.random.default_rng(seed)
-        return lambda obs: engineered(obs, drop=drop, rng=rng)
+        return engineered
     raise ValueError(f"unknown policy {name!r}; use a model folder or one of {', '.join(BASELINES)}")
 
 
-def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None) -> list[dict]:
-    """Per size: the policy's and the expert's captures on the same games."""
+def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None,
+             link: LinkSpec | None = None) -> list[dict]:
+    """Per size: the policy's and the expert's captures on the same games; the policy's messages go
+    through `link` (sim.link, seeded by `seed`), the expert's need none."""
     out = []
     for n in sizes:
         idx = np.arange(games)
-        pol = rollout(n, seed, indices=idx, policy=policy, fov=fov).captures
+        pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link).captures
         exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
         e, p = float(exp.mean()), float(pol.mean())
         out.append({

@@ -1,0 +1,230 @@
+"""What a link does to a message (docs/design.md, section 5): the one place that decides it.
+
+A link is one (sender -> receiver) pair: radio loss is per receiver. Every random draw is a hash of
+(seed, game index, step within the game, sender, receiver, draw number), so a message's fate is a pure
+function of those: it never depends on which other messages were sent or seen, and every tool that plays
+the same games with the same link seed draws the same deliveries. Training's comm-dropout masks,
+`trainer eval`, the baselines and the runtime's emulated links all call this module.
+
+Loss models:
+    independent   each message is lost with probability `drop`
+    gilbert       Gilbert-Elliott: a good state that delivers and a bad state that loses; the chain
+                  starts each game in its long-run state, steps once per step, and is set so the
+                  long-run loss rate is `drop` and a loss burst lasts `burst` messages on average
+                  (p_bad->good = 1/burst, p_good->bad = drop/(1-drop)/burst).
+A delivered message may also get a second copy (`duplicate`) and a delay per copy (latency + uniform
+jitter, plus `reorder_ms` with probability `reorder`); only the runtime's wall clock uses delays.
+
+Two views of the same draws: `TeamLinks` (numpy, every link of a team in B games at once) and `Link`
+(one link, plain Python ints, for a runtime that sees one message at a time). A test holds them equal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+LOSS_MODELS = ("independent", "gilbert")
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    drop: float = 0.0  # long-run probability that a message is lost
+    loss: str = "independent"  # or "gilbert"
+    burst: float = 1.0  # gilbert: mean loss-burst length, in messages
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0  # delay is uniform in latency +- jitter (never below 0)
+    duplicate: float = 0.0  # probability of a second copy
+    reorder: float = 0.0  # probability that a message is held back by reorder_ms
+    reorder_ms: float = 20.0
+
+    def validate(self, where: str = "link") -> LinkSpec:
+        """Raise ValueError naming the field (`where`.field) for a bad value."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "loss":
+                if v not in LOSS_MODELS:
+                    raise ValueError(f"{where}.loss must be one of {', '.join(LOSS_MODELS)}, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+                raise ValueError(f"{where}.{f.name} must be a number, got {v!r}")
+        for name in ("drop", "duplicate", "reorder"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{where}.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        for name in ("latency_ms", "jitter_ms", "reorder_ms"):
+            if not 0.0 <= getattr(self, name) <= 60_000:
+                raise ValueError(f"{where}.{name} must be in [0, 60000] ms, got {getattr(self, name)!r}")
+        if self.burst < 1.0:
+            raise ValueError(f"{where}.burst must be >= 1 message, got {self.burst!r}")
+        if self.loss == "gilbert" and self.drop < 1.0 and self.drop / (1.0 - self.drop) > self.burst:
+            need = self.drop / (1.0 - self.drop)
+            raise ValueError(f"{where}.burst must be >= drop/(1-drop) = {need:.3g} for gilbert loss at "
+                             f"drop {self.drop}, got {self.burst!r}")
+        return self
+
+    @property
+    def lossless(self) -> bool:
+        return not self.drop
+
+    @property
+    def instant(self) -> bool:
+        """One copy, no delay: the fate of a delivered message needs no further draws."""
+        return not (self.latency_ms or self.jitter_ms or self.reorder or self.duplicate)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "link") -> LinkSpec:
+        names = {f.name for f in fields(cls)}
+        for k in d:
+            if k not in names:
+                raise ValueError(f"{where}.{k} is not a link setting (known: {', '.join(sorted(names))})")
+        return cls(**d).validate(where)
+
+
+# Draws ------------------------------------------------------------------------------------------------
+# Written once for Python ints and numpy uint64 arrays alike: the masks keep ints in 64 bits, and numpy's
+# uint64 arithmetic wraps.
+
+_M64 = (1 << 64) - 1
+LOSS, START, DUPLICATE, JITTER, REORDER = 0, 1, 2, 3, 5  # draw numbers (JITTER, REORDER: + copy)
+
+
+def _mix(x):
+    """splitmix64's finalizer: a well-spread 64-bit hash."""
+    x = (x + 0x9E3779B97F4A7C15) & _M64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
+    return x ^ (x >> 31)
+
+
+def link_key(seed, game, sender, receiver):
+    """The hash key of one link in one game."""
+    return _mix(_mix(_mix(_mix(seed & _M64) ^ game) ^ sender) ^ receiver)
+
+
+def uniform(key, step, draw: int):
+    """Draw number `draw` of a link's `step`: uniform in [0, 1), from the top 53 bits."""
+    return (_mix(key ^ _mix((step << 4) + draw)) >> 11) * (1.0 / (1 << 53))
+
+
+def _chain(spec: LinkSpec) -> tuple[float, float]:
+    """Gilbert-Elliott: P(bad next | good now), P(bad next | bad now)."""
+    return spec.drop / (1.0 - spec.drop) / spec.burst, 1.0 - 1.0 / spec.burst
+
+
+# Every link of a team, batched --------------------------------------------------------------------------
+
+class TeamLinks:
+    """Every (sender -> receiver) link of a team of n in B games that play the same step together.
+
+    heard(step) -> (B, N_recv, N_send) bool: which messages of that step arrive (the diagonal, an agent's
+    own message, always does). A Gilbert-Elliott chain is stepped over every step up to the one asked.
+    """
+
+    def __init__(self, spec: LinkSpec, seed: int, games, n: int):
+        self.spec = spec.validate()
+        g = np.asarray(games, dtype=np.uint64).reshape(-1, 1, 1)
+        r = np.arange(n, dtype=np.uint64).reshape(1, n, 1)
+        s = np.arange(n, dtype=np.uint64).reshape(1, 1, n)
+        with np.errstate(over="ignore"):
+            self.key = link_key(np.uint64(seed & _M64), g, s, r)  # (B, N, N)
+        self.eye = np.eye(n, dtype=bool)[None]
+        self.bad: np.ndarray | None = None  # gilbert: the chain's state at self.at
+        self.at = -1
+
+    def _u(self, step: int, draw: int, rows) -> np.ndarray:
+        with np.errstate(over="ignore"):
+            return uniform(self.key[rows], np.uint64(step), np.uint64(draw))
+
+    def lost(self, step: int, rows=slice(None)) -> np.ndarray:
+        """(B', N, N) bool: the links (of games `rows`) that lose the message of `step`."""
+        s = self.spec
+        shape = self.key[rows].shape
+        if s.drop <= 0.0 or s.drop >= 1.0:
+            return np.full(shape, s.drop >= 1.0)
+        if s.loss == "independent":
+            return self._u(step, LOSS, rows) < s.drop
+        if self.bad is None or step < self.at:
+            self.bad, self.at = np.zeros(self.key.shape, bool), -1
+        go_bad, stay_bad = _chain(s)
+        for t in range(self.at + 1, step + 1):
+            if t == 0:
+                self.bad[rows] = self._u(0, START, rows) < s.drop
+            else:
+                self.bad[rows] = self._u(t, LOSS, rows) < np.where(self.bad[rows], stay_bad, go_bad)
+        self.at = step
+        return self.bad[rows].copy()
+
+    def heard(self, step: int, rows=slice(None)) -> np.ndarray:
+        """(B', N, N) bool [receiver, sender]: the messages of `step` that arrive (own always)."""
+        return self.eye | ~self.lost(step, rows)
+
+
+# One link, one message at a time ----------------------------------------------------------------------
+
+class Link:
+    """One (sender -> receiver) link, message by message: the same fates as TeamLinks, in Python ints.
+
+    copies(game, step) -> the delays (s) of the copies that arrive; () when the message is lost. The
+    Gilbert-Elliott chain of a game is stepped on to the step asked (over skipped steps too), so a
+    receiver that misses messages still draws the same fates for the rest.
+    """
+
+    CATCH_UP = 100_000  # a chain further behind than this restarts from its long-run state
+
+    def __init__(self, spec: LinkSpec, seed: int, sender: int, receiver: int):
+        self.spec = spec
+        self.seed, self.sender, self.receiver = seed & _M64, sender, receiver
+        self.game: int | None = None
+        self.key = 0
+        self.bad, self.at = False, -1  # gilbert: the chain's state at step `at` of `game`
+
+    def _key(self, game: int) -> int:
+        if game != self.game:
+            self.game, self.key, self.at = game, link_key(self.seed, game, self.sender, self.receiver), -1
+        return self.key
+
+    def lost(self, game: int, step: int) -> bool:
+        s = self.spec
+        if s.drop <= 0.0 or s.drop >= 1.0:
+            return s.drop >= 1.0
+        key = self._key(game)
+        if s.loss == "independent":
+            return uniform(key, step, LOSS) < s.drop
+        if step < self.at:  # an old step (a late message): its state, from the start of the game
+            self.at = -1
+        go_bad, stay_bad = _chain(s)
+        first = self.at + 1
+        if step - first > self.CATCH_UP:
+            first = step - self.CATCH_UP
+            self.bad = uniform(key, first, START) < s.drop
+            first += 1
+        for t in range(first, step + 1):
+            self.bad = (uniform(key, 0, START) < s.drop if t == 0
+                        else uniform(key, t, LOSS) < (stay_bad if self.bad else go_bad))
+        self.at = step
+        return self.bad
+
+    def _delay(self, key: int, step: int, copy: int) -> float:
+        s = self.spec
+        d = s.latency_ms
+        if s.jitter_ms:
+            d += (2.0 * uniform(key, step, JITTER + copy) - 1.0) * s.jitter_ms
+        if s.reorder and uniform(key, step, REORDER + copy) < s.reorder:
+            d += s.reorder_ms
+        return max(d, 0.0) / 1000.0
+
+    def copies(self, game: int, step: int) -> tuple[float, ...]:
+        if self.lost(game, step):
+            return ()
+        s = self.spec
+        if s.instant:
+            return (0.0,)
+        key = self._key(game)
+        out = (self._delay(key, step, 0),)
+        if s.duplicate and uniform(key, step, DUPLICATE) < s.duplicate:
+            out += (self._delay(key, step, 1),)
+        return out
