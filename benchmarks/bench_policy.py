@@ -46,11 +46,8 @@ def call_us(m, args, calls: int) -> float:
     return (time.perf_counter() - t) / calls * 1e6
 
 
-FRESH = {"deepsets": {}, "halves": dict(arch="scan"), "halves-context3": dict(arch="scan", scan_context=3),
-         "mingru-2": dict(arch="scan", scan_core="mingru", scan_layers=2),
-         "bigru-2": dict(arch="scan", scan_core="bigru", scan_layers=2),
-         "bigru-2-stride2": dict(arch="scan", scan_core="bigru", scan_layers=2, scan_stride=2),
-         "conv-5": dict(arch="scan", scan_core="conv", scan_layers=5)}
+FRESH = {"deepsets": dict(arch="deepsets"), "bigru-2": dict(arch="scan")}  # the two shipped kinds
+# The other scan cores (halves, mingru, context, conv, stride 2) were timed with this script up to commit a30951c.
 
 
 def fresh_models(out: Path) -> list[Path]:
@@ -65,9 +62,7 @@ def core(manifest: dict) -> str:
     net = manifest.get("network", {})
     if manifest.get("arch", "deepsets") != "scan":
         return "deepsets"
-    ctx = f" + context {net['scan_context']}" if net.get("scan_context") else ""
-    stride = f" stride {net['scan_stride']}" if net.get("scan_stride", 1) > 1 else ""
-    return f"scan {net.get('scan_core', 'halves')} {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}{stride}{ctx}"
+    return f"scan bigru {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}"
 
 
 def main() -> None:

@@ -2,7 +2,8 @@
 
     python benchmarks/bench_trainer.py [--model models/fov360-w1] [--repeats 5]
 
-Training: samples/s for the default network and batch at the default size mix (states/s and
+Training: samples/s for the network of --arch (default deepsets, the figures in docs/performance.md)
+and the default batch at the default size mix (states/s and
 agent-samples/s, labelling included), median of repeats. Evaluation: 9 vs 9 games/s for the
 exported policy (psi/mu TorchScript, batched over games) and for the expert, in the same run.
 """
@@ -53,12 +54,13 @@ def train_throughput(cfg: TrainConfig, steps: int) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="models/fov360-w1", help="exported model for the eval timing")
+    ap.add_argument("--arch", default="deepsets", choices=["deepsets", "scan"], help="network to train")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--steps", type=int, default=30, help="optimizer steps per training repeat")
     ap.add_argument("--games", type=int, default=100, help="9 vs 9 games per eval repeat")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    cfg = TrainConfig()
+    cfg = TrainConfig(arch=a.arch, bearing_loss=0.0 if a.arch == "deepsets" else TrainConfig.bearing_loss)
     tr = [train_throughput(cfg, a.steps) for _ in range(a.repeats)]
     if Path(a.model).is_dir():
         m = load_model(a.model)

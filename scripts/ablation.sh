@@ -4,14 +4,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
-common="--fov 360 --width 1 --iters 3000 --seed 5 --no-progress"
+common="--arch deepsets --bearing-loss 0 --fov 360 --width 1 --iters 3000 --seed 5 --no-progress"
 run() {  # name, extra training flags
   out=runs/ablation/$1
   [ -f "$out/manifest.json" ] || $T train $common $2 --out "$out" > "runs/ablation-$1.out" 2>&1
   ev ablation_$1 --model "$out" --sizes 3,6,9,15 --games 100
 }
 mkdir -p runs/ablation
-slot; run a-paper    "--paper-perception --dagger 0 --groups 1 --size-bias 0" &
+slot; run a-paper    "--no-body-frame --dagger 0 --groups 1 --size-bias 0" &
 slot; run b-body     "--dagger 0 --groups 1 --size-bias 0" &
 slot; run c-dagger   "--dagger 3 --groups 1 --size-bias 0" &
 slot; run d-sizebias "--dagger 3 --groups 1" &

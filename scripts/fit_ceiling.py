@@ -9,13 +9,16 @@ random n vs n placements every 500 steps. Variants:
     aux      learned, plus training-only targets on nu's last hidden layer: "am I employed" and the
              body-frame position of my assigned intruder (dropped at export, so the contract holds)
     pairs    learned, plus a sum over (teammate message, intruder) pairs inside nu: a fifth module,
-             outside DESIGN.md section 5, to test whether separate pooling is the limit
+             outside docs/design.md, section 5, to test whether separate pooling is the limit
     scan-exact     arch "scan", message byte 0 fixed to the sender's angle (teammate bearings exact)
     scan-unshaped  arch "scan", learned message, no help to make it a bearing
     scan           arch "scan", learned message plus the training-only bearing loss (the shipped recipe)
 
     python scripts/fit_ceiling.py oracle [--steps 4000] [--seed 5] [--hidden 128] [--feat 128]
-    python scripts/fit_ceiling.py scan [--scan-dim 64] [--scan-layers 1] [--bearing-loss 1.0]
+    python scripts/fit_ceiling.py scan [--scan-dim 64] [--scan-layers 2] [--bearing-loss 1.0]
+
+The scan variants use the shipped core, two bidirectional GRU layers (the other cores of the cores table in
+docs/training.md were removed from the code; last in commit a30951c).
 
 One core, about 5 minutes per 4,000 steps for the first three (pairs: about 10).
 """
@@ -49,13 +52,39 @@ def hear(net: TeamNet, msg: torch.Tensor, agent_mask: torch.Tensor) -> torch.Ten
     return torch.einsum("brs,bsf->brf", agent_mask.unsqueeze(1).expand(B, N, N).to(sig.dtype), sig)
 
 
+def own_angle(own: torch.Tensor) -> torch.Tensor:
+    """The agent's angle / 2 pi, in [0, 1): (..., 2) -> (..., 1)."""
+    return ((torch.atan2(own[..., 1], own[..., 0]) / (2 * math.pi)) % 1.0).unsqueeze(-1)
+
+
 class Oracle(TeamNet):
     """Message = own angle / 2 pi, quantized: a fixed protocol that carries the sender's position."""
 
-    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
-        rho = self.perceive(own, intr, intr_mask)  # (B, N, 2F)
-        msg = quantize(((torch.atan2(own[..., 1], own[..., 0]) / (2 * math.pi)) % 1.0).unsqueeze(-1))  # (B, N, 1)
+    def forward(self, own, intr, intr_mask, agent_mask):
+        rho = self.perceive(own, intr, intr_mask)[0]  # (B, N, 2F)
+        msg = quantize(own_angle(own))  # (B, N, 1)
         return self.nu(torch.cat([rho, hear(self, msg, agent_mask)], -1))
+
+
+class ScanExact(TeamNet):
+    """arch "scan" with message byte 0 fixed to the sender's own angle / 2 pi, and sigma's bearing read
+    from it: teammate bearings exact (an oracle protocol; once the option bearing "exact" of trainer.model,
+    last in commit a30951c)."""
+
+    def __init__(self, cfg: Config):
+        super().__init__(cfg)
+        self.scan.decode = self.decode_exact  # shadows Scan.decode, for this network only
+
+    def decode_exact(self, vals):
+        ang = vals[..., 0] * (2 * math.pi)
+        return self.scan.sigma(vals)[..., :-2], torch.stack([torch.cos(ang), torch.sin(ang)], -1)
+
+    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux=False):
+        self.own = own  # (B, N, 2), for message()
+        return super().forward(own, intr, intr_mask, agent_mask, heard, aux)
+
+    def message(self, rho):
+        return torch.cat([own_angle(self.own), super().message(rho)[..., 1:]], -1)
 
 
 class Aux(TeamNet):
@@ -65,9 +94,9 @@ class Aux(TeamNet):
         super().__init__(cfg)
         self.aux = nn.Linear(cfg.hidden, 3)
 
-    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
-        rho = self.perceive(own, intr, intr_mask)
-        h = self.nu[:-1](torch.cat([rho, hear(self, self.encode(rho), agent_mask)], -1))  # (B, N, H)
+    def forward(self, own, intr, intr_mask, agent_mask):
+        rho = self.perceive(own, intr, intr_mask)[0]
+        h = self.nu[:-1](torch.cat([rho, hear(self, quantize(self.message(rho)), agent_mask)], -1))  # (B, N, H)
         return self.nu[-1](h), self.aux(h)
 
 
@@ -81,13 +110,13 @@ class Pairs(TeamNet):
         self.pk, self.pj, self.po = nn.Linear(Fd, H), nn.Linear(Fd, H, bias=False), nn.Linear(H, Fd)
         self.nu = mlp(4 * Fd, H, 3, cfg.layers)
 
-    def forward(self, own, intr, intr_mask, agent_mask, comm_dropout=0.0):
+    def forward(self, own, intr, intr_mask, agent_mask):
         B, N = agent_mask.shape
         a = self.rho_a(intruder_features(own, intr, True))  # (B, N, M, F)
         m = intr_mask.unsqueeze(-1).to(a.dtype)
         rho = torch.cat([self.rho_d(own), (a * m).sum(-2)], -1)
         recv = agent_mask.unsqueeze(1).expand(B, N, N).to(a.dtype)  # (B, receiver, sender)
-        sig = self.sigma(self.encode(rho))  # (B, N, F)
+        sig = self.sigma(quantize(self.message(rho)))  # (B, N, F)
         heard = torch.einsum("brs,bsf->brf", recv, sig)  # as hear(), but sig and recv are reused below
         h = F.leaky_relu(self.pk(sig)[:, None, :, None, :] + self.pj(a)[:, :, None, :, :], 0.01)  # (B, N, N, M, H)
         h = (h * m[:, :, None] * recv[..., None, None]).sum((2, 3))  # (B, N, H)
@@ -126,28 +155,24 @@ def main() -> None:
     ap.add_argument("--feat", type=int, default=128)
     ap.add_argument("--batch", type=int, default=256, help="states per step, split over 4 team sizes")
     ap.add_argument("--scan-dim", type=int, default=64)
-    ap.add_argument("--scan-layers", type=int, default=1)
-    ap.add_argument("--scan-context", type=int, default=0)
-    ap.add_argument("--scan-core", default="halves", choices=("halves", "bigru", "mingru"))
+    ap.add_argument("--scan-layers", type=int, default=2)
     ap.add_argument("--bearing-loss", type=float, default=1.0, help="weight of the bearing loss (variant scan)")
     ap.add_argument("--json", type=Path, help="also write the agreement curve here")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    cls = {"oracle": Oracle, "aux": Aux, "pairs": Pairs}.get(args.variant, TeamNet)
+    cls = {"oracle": Oracle, "aux": Aux, "pairs": Pairs, "scan-exact": ScanExact}.get(args.variant, TeamNet)
     scan = args.variant.startswith("scan")
     net = cls(Config(width=0 if args.variant == "w0" else 1, hidden=args.hidden, feat=args.feat,
-                     arch="scan" if scan else "deepsets", scan_dim=args.scan_dim, scan_layers=args.scan_layers,
-                     scan_core=args.scan_core, scan_context=args.scan_context,
-                     bearing="exact" if args.variant == "scan-exact" else "learned"))
+                     arch="scan" if scan else "deepsets", scan_dim=args.scan_dim, scan_layers=args.scan_layers))
     shaped = args.bearing_loss if args.variant == "scan" else 0.0
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=5e-5)
     weights = size_weights(9, 1.5)
     t0, curve = time.time(), []
     print(f"{args.variant}: hidden {args.hidden}, feat {args.feat}, "
-          f"scan {args.scan_core} {args.scan_layers}x{args.scan_dim} context {args.scan_context} "
+          f"scan bigru {args.scan_layers}x{args.scan_dim} "
           f"(if scan), seed {args.seed}; agreement on {EVAL_SEED}", flush=True)
     for it in range(args.steps):
         parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("lg", "lb", "xy", "xy_t", "emp", "emp_t", "bear")}

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
-core="--scan-core bigru --scan-layers 2"
+core="--scan-layers 2"
 fit() {  # variant, extra flags
   [ -f "results/fit_$1.json" ] || .venv/bin/python scripts/fit_ceiling.py "$1" --steps 1000 $2 \
     --json "results/fit_$1.json" > "results/fit_$1.txt"

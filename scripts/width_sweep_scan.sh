@@ -8,10 +8,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
-recipe="--arch scan --scan-core bigru --scan-layers 2 --iters 2500 --dagger 1 --seed 3 --no-progress"
+recipe="--arch scan --scan-layers 2 --iters 2500 --dagger 1 --seed 3 --no-progress"
 one() {  # fov, width
   out=runs/sweep-scan/fov$1-w$2
-  loss=$([ "$2" -gt 0 ] && echo "--bearing-loss 1.0" || true)
+  loss=$([ "$2" -gt 0 ] && echo "--bearing-loss 1.0" || echo "--bearing-loss 0")
   [ -f "$out/manifest.json" ] || $T train $recipe $loss --fov $1 --width $2 --out "$out" \
     > "runs/sweep-scan-fov$1-w$2.out" 2>&1
   ev width_scan_fov$1_w$2 --model "$out" --sizes 3,6,9 --games 100

@@ -1,28 +1,35 @@
-"""Trainer: invariances, message size, export round-trip, paired evaluation, model-folder errors."""
+"""Trainer: invariances, message size, comm-dropout masks, export round-trip (shipped models included),
+paired evaluation, model-folder errors, the settings schema and the `trainer train` command."""
 
 import json
 import shutil
+from dataclasses import fields
 
 import numpy as np
 import pytest
 import torch
+from typer.testing import CliRunner
 
 from agentnet.model import ModelError, load_model
+from sim.baselines import greedy
 from sim.game import initial_states
+from sim.link import LinkSpec, TeamLinks
 from sim.observe import observe
+from sim.rollout import play
+from trainer.cli import app
 from trainer.data import label, random_states
 from trainer.evaluate import evaluate, parse_sizes, team_policy
-from trainer.export import Psi, export_model, make_mu
-from trainer.model import BiGRU, Config, TeamNet, bearing_order, pair_up
-from trainer.train import TrainConfig, train
+from trainer.export import FewGRU, Mu, Psi, export_model, load_shipped, same_actions
+from trainer.model import BiGRU, Config, TeamNet
+from trainer.train import TrainConfig, links, train
 
 TINY = dict(hidden=12, feat=12, layers=2)
-SCAN = dict(arch="scan", scan_dim=8)
-ARCHS = {"deepsets": {}, "scan": SCAN, "scan-2layer": dict(SCAN, scan_layers=2),
-         "scan-exact": dict(SCAN, bearing="exact"), "scan-bigru": dict(SCAN, scan_core="bigru", scan_layers=2),
-         "scan-bigru-stride2": dict(SCAN, scan_core="bigru", scan_layers=2, scan_stride=2),
-         "scan-mingru": dict(SCAN, scan_core="mingru", scan_layers=2), "scan-context": dict(SCAN, scan_context=2),
-         "scan-conv": dict(SCAN, scan_core="conv", scan_layers=3)}
+SCAN = dict(arch="scan", scan_dim=8, scan_layers=1)
+ARCHS = {"deepsets": dict(arch="deepsets"), "scan": SCAN, "scan-2layer": dict(SCAN, scan_layers=2)}
+SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets")
+# The smallest `trainer train` run: a tiny scan network, no DAgger, no probes.
+CLI_TINY = ["--iters", "20", "--batch", "16", "--hidden", "8", "--feat", "8", "--layers", "2", "--scan-dim", "8",
+            "--dagger", "0", "--probe-every", "0", "--n-max", "3", "--ckpt-every", "10", "--no-progress"]
 
 
 def batch(fov=180, B=16, N=5, M=4, seed=0):
@@ -38,20 +45,21 @@ def net(request):
 def test_psi_invariant_to_intruder_order(net):
     b = batch()
     own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
-    perm = torch.randperm(intr.shape[1])
+    perm = torch.randperm(intr.shape[1], generator=torch.Generator().manual_seed(1))
     psi = Psi(net)
     a, c = psi(own, intr, seen), psi(own, intr[:, perm], seen[:, perm])
     assert torch.equal(a, c) or (a.int() - c.int()).abs().max() <= 1  # rounding at a level edge
 
 
 def test_mu_invariant_to_intruders_and_messages(net):
+    g = torch.Generator().manual_seed(2)
     b = batch()
     own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
-    msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8)
-    mm = torch.rand(own.shape[0], 5) > 0.3
-    mu = make_mu(net)
+    msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8, generator=g)
+    mm = torch.rand(own.shape[0], 5, generator=g) > 0.3
+    mu = Mu(net)
     logits = mu.logits
-    pi, pm = torch.randperm(intr.shape[1]), torch.randperm(5)
+    pi, pm = torch.randperm(intr.shape[1], generator=g), torch.randperm(5, generator=g)
     ref = logits(own, intr, seen, msgs, mm)
     assert torch.allclose(ref, logits(own, intr[:, pi], seen[:, pi], msgs, mm), atol=1e-5)
     assert torch.allclose(ref, logits(own, intr, seen, msgs[:, pm], mm[:, pm]), atol=1e-5)
@@ -59,73 +67,83 @@ def test_mu_invariant_to_intruders_and_messages(net):
 
 
 def test_mu_ignores_padded_and_masked_slots(net):
+    g = torch.Generator().manual_seed(3)
     b = batch()
     own, intr, seen = b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0]
-    msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8)
-    mm = torch.rand(own.shape[0], 5) > 0.3
+    msgs = torch.randint(0, 256, (own.shape[0], 5, 3), dtype=torch.uint8, generator=g)
+    mm = torch.rand(own.shape[0], 5, generator=g) > 0.3
     mm[:, 0] = True
-    logits = torch.jit.script(make_mu(net)).logits
+    logits = torch.jit.script(Mu(net)).logits
     ref = logits(own, intr, seen, msgs, mm)
     # Extra slots holding junk but masked out, and masked slots rewritten with junk, change nothing.
-    junk_i, junk_m = torch.randn(own.shape[0], 3, 2) * 3, torch.randint(0, 256, (own.shape[0], 4, 3), dtype=torch.uint8)
+    junk_i = torch.randn(own.shape[0], 3, 2, generator=g) * 3
+    junk_m = torch.randint(0, 256, (own.shape[0], 4, 3), dtype=torch.uint8, generator=g)
     pad = logits(own, torch.cat([intr, junk_i], 1), torch.cat([seen, torch.zeros(16, 3, dtype=torch.bool)], 1),
                  torch.cat([msgs, junk_m], 1), torch.cat([mm, torch.zeros(16, 4, dtype=torch.bool)], 1))
     assert torch.allclose(ref, pad, atol=1e-5)
-    rewritten = torch.where(mm.unsqueeze(-1), msgs, torch.randint_like(msgs, 0, 256))
-    intr2 = torch.where(seen.unsqueeze(-1), intr, torch.randn_like(intr))
+    rewritten = torch.where(mm.unsqueeze(-1), msgs, torch.randint(0, 256, msgs.shape, dtype=torch.uint8, generator=g))
+    intr2 = torch.where(seen.unsqueeze(-1), intr, torch.randn(intr.shape, generator=g))
     assert torch.allclose(ref, logits(own, intr2, seen, rewritten, mm), atol=1e-5)
 
 
-@pytest.mark.parametrize("T", [6, 7])  # T items and the agent: an odd count takes one more absent slot
-def test_bigru_stride_2_pairs_neighbours(T):
-    """With stride 2 the recurrence takes neighbours in bearing order as one token: the same numbers in
-    training, in eval and compiled, and half the steps."""
-    torch.manual_seed(4)
-    core = BiGRU(8, 2, stride=2)
-    me, x, b = torch.randn(5, 8), torch.randn(5, T, 8), torch.rand(5, T) * 6 - 3
-    ok = torch.rand(5, T) > 0.3
-    out = core.train()(me, x, b, ok)
-    assert out.shape == (5, 16)
-    assert torch.allclose(out, core.eval()(me, x, b, ok), atol=1e-5)
-    assert torch.allclose(out, torch.jit.script(core)(me, x, b, ok), atol=1e-5)
-    h, on, _, at = bearing_order(me, x, b, ok)
-    hp, onp, atp = pair_up(h, on, at)
-    assert hp.shape == (5, (T + 2) // 2, 16) and bool((onp.squeeze(-1)[torch.arange(5), atp] == 1).all())
-    # The agent's token holds the agent: its embedding is one of the token's two halves.
-    tok = hp[torch.arange(5), atp].reshape(5, 2, 8)
-    assert bool(((tok - me.unsqueeze(1)).abs().amax(-1).min(1).values < 1e-6).all())
-
-
-def test_bigru_inference_loop_is_nn_gru():
-    """BiGRU runs nn.GRU in training and its own loop (both directions per step) in eval: the same numbers."""
-    torch.manual_seed(3)
+@pytest.mark.parametrize("K", [5, 80])  # FewGRU's hand-written loop, and nn.GRU above FEW agents
+def test_fewgru_is_the_bigru(K):
+    """The export's inference core gives the training core's numbers, plain and compiled."""
+    g = torch.Generator().manual_seed(4)
     core = BiGRU(8, 2)
-    me, x, b = torch.randn(5, 8), torch.randn(5, 7, 8), torch.rand(5, 7) * 6 - 3
-    ok = torch.rand(5, 7) > 0.3
-    train_out = core.train()(me, x, b, ok)
-    assert torch.allclose(train_out, core.eval()(me, x, b, ok), atol=1e-5)
-    assert torch.allclose(train_out, torch.jit.script(core.eval())(me, x, b, ok), atol=1e-5)
-    # eval() lays the weights out again after they change, and a module compiled in training mode still
-    # evaluates (through nn.GRU).
+    me, x, b = torch.randn(K, 8, generator=g), torch.randn(K, 7, 8, generator=g), torch.rand(K, 7, generator=g) * 6 - 3
+    ok = torch.rand(K, 7, generator=g) > 0.3
     with torch.no_grad():
-        core.grus[1].weight_hh_l0_reverse.mul_(2.0)
-    changed = core.train()(me, x, b, ok)
-    assert not torch.allclose(changed, train_out, atol=1e-3)
-    assert torch.allclose(changed, core.eval()(me, x, b, ok), atol=1e-5)
-    assert torch.allclose(changed, torch.jit.script(core.train()).eval()(me, x, b, ok), atol=1e-5)
+        ref = core(me, x, b, ok)
+        assert ref.shape == (K, 16)
+        few = FewGRU(core)
+        assert torch.allclose(ref, few(me, x, b, ok), atol=1e-5)
+        assert torch.allclose(ref, torch.jit.script(few)(me, x, b, ok), atol=1e-5)
 
 
 def test_team_network_equivariant_in_agents(net):
     b = batch()
-    perm = torch.randperm(b.own.shape[1])
+    perm = torch.randperm(b.own.shape[1], generator=torch.Generator().manual_seed(5))
     out = net(b.own, b.intr, b.intr_mask, b.agent_mask)
     outp = net(b.own[:, perm], b.intr[:, perm], b.intr_mask[:, perm], b.agent_mask[:, perm])
     assert torch.allclose(out[:, perm], outp, atol=1e-5)
 
 
+def test_team_forward_hears_what_the_links_delivered(net):
+    """forward(heard=...) is each agent's mu on the messages that arrived from present teammates."""
+    b = batch(N=4)
+    b.agent_mask[:, 3] = False  # an absent slot: never heard, whatever `heard` says
+    B, N = b.agent_mask.shape
+    heard = torch.from_numpy(TeamLinks(LinkSpec(drop=0.5), 7, np.arange(B), N).heard(3))
+    with torch.no_grad():
+        team = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard)
+        assert torch.equal(net(b.own, b.intr, b.intr_mask, b.agent_mask), net(
+            b.own, b.intr, b.intr_mask, b.agent_mask, torch.ones(B, N, N, dtype=torch.bool)))
+        rho = net.perceive(b.own, b.intr, b.intr_mask)[0]
+        vals = torch.round(net.message(rho) * 255) / 255  # (B, N, w): every sender's message
+        K, M = B * N, b.intr.shape[2]
+        each = net.mu(b.own.reshape(K, 2), b.intr.reshape(K, M, 2), b.intr_mask.reshape(K, M),
+                      vals.unsqueeze(1).expand(B, N, N, 3).reshape(K, N, 3),
+                      (heard & b.agent_mask.unsqueeze(1)).reshape(K, N)).reshape(B, N, 3)
+    assert torch.allclose(team, each, atol=1e-5)
+    assert not torch.allclose(team, net(b.own, b.intr, b.intr_mask, b.agent_mask), atol=1e-4)
+
+
+def test_comm_dropout_masks_come_from_the_link_model():
+    cfg = TrainConfig(comm_dropout=0.5, seed=3)
+    m = links(cfg, it=11, group=2, B=64, N=6)
+    assert m.shape == (64, 6, 6) and m.dtype == torch.bool
+    assert bool(m[:, torch.arange(6), torch.arange(6)].all())  # an agent always hears itself
+    assert 0.4 < 1 - m[:, ~torch.eye(6, dtype=torch.bool)].float().mean() < 0.6
+    ref = TeamLinks(LinkSpec(drop=0.5), 3, np.arange(64) + 128, 6).heard(11)
+    assert np.array_equal(m.numpy(), ref)  # games of group 2 are 128.., the step is the optimizer's
+    assert not torch.equal(m, links(cfg, it=12, group=2, B=64, N=6))
+    assert links(TrainConfig(), it=11, group=2, B=64, N=6) is None
+
+
 @pytest.mark.parametrize("w", [0, 1, 2, 7])
 def test_messages_are_exactly_w_bytes(w, tmp_path):
-    m = load_model(export_model(TeamNet(Config(width=w, **TINY)), tmp_path))
+    m = load_model(export_model(TeamNet(Config(width=w, **TINY, **SCAN)), tmp_path))
     b = batch()
     msg = m.psi(b.own[:, 0], b.intr[:, 0], b.intr_mask[:, 0])
     assert msg.dtype == torch.uint8 and msg.shape == (16, w)
@@ -135,7 +153,7 @@ def test_messages_are_exactly_w_bytes(w, tmp_path):
 @pytest.mark.parametrize("arch", list(ARCHS) + ["deepsets-paper"])  # paper: the paper's perception
 def test_export_round_trip_matches_team_network(tmp_path, arch):
     torch.manual_seed(1)
-    opts = dict(body_frame=False) if arch == "deepsets-paper" else ARCHS[arch]
+    opts = dict(arch="deepsets", body_frame=False) if arch == "deepsets-paper" else ARCHS[arch]
     tn = TeamNet(Config(width=2, fov=180, **TINY, **opts)).eval()
     m = load_model(export_model(tn, tmp_path))
     s = initial_states(7, 3, np.arange(8))
@@ -148,15 +166,52 @@ def test_export_round_trip_matches_team_network(tmp_path, arch):
     alive = s.d_alive
     assert (per_agent[alive] == team.numpy()[alive]).mean() >= 0.99
     assert (per_agent[~alive] == 0).all()
+    # The psi.pt / mu.pt pair holds the network whole: rebuilt from them, it exports the same files' actions.
+    assert same_actions(tmp_path, export_model(load_shipped(tmp_path), tmp_path / "again"), n=5, games=8)
 
 
-def test_paired_evaluation_same_games():
-    res = evaluate("expert", 360, [3], games=6, seed=11)
-    assert res[0]["ratio"] == 1.0
-    assert [g["index"] for g in res[0]["per_game"]] == list(range(6))
-    assert all(g["expert"] == g["policy"] for g in res[0]["per_game"])
-    again = evaluate("expert", 360, [3], games=6, seed=11)
-    assert again == res
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_models_reexport_to_the_same_actions(name, tmp_path):
+    """Each shipped folder, rebuilt from its manifest and the weights in its psi.pt / mu.pt and exported by
+    today's code, gives exactly the shipped bytes and actions, batched and game by game."""
+    shipped = f"models/{name}"
+    assert load_model(shipped).manifest["network"]  # still loads
+    net = load_shipped(shipped)
+    assert net.cfg.arch == ("deepsets" if name.endswith("deepsets") else "scan")
+    assert same_actions(shipped, export_model(net, tmp_path / name), games=16)
+
+
+def test_shipped_check_sees_a_different_weight(tmp_path):
+    net = load_shipped("models/fov360-w1")
+    with torch.no_grad():
+        net.scan.nu[-1].bias[0] += 0.5  # a nudge to one logit
+    assert not same_actions("models/fov360-w1", export_model(net, tmp_path), games=16)
+
+
+def test_old_settings_are_read_and_removed_options_refused():
+    old = {"arch": "scan", "width": 1, "fov": 360, "hidden": 128, "layers": 3, "feat": 128, "body_frame": True,
+           "msg_norm": False, "comm_dropout": 0.0, "scan_dim": 64, "scan_layers": 2, "scan_core": "bigru",
+           "scan_context": 0, "scan_stride": 1, "bearing": "learned"}
+    assert Config.from_dict(old) == Config()
+    assert Config.from_dict({"width": 1}).arch == "deepsets"  # manifests from before arch scan
+    for key, value in (("scan_core", "halves"), ("scan_context", 2), ("scan_stride", 2), ("msg_norm", True),
+                       ("bearing", "exact"), ("msg_l1", 0.1)):
+        with pytest.raises(ValueError, match=f"{key} = .* was removed .* a30951c"):
+            TrainConfig.from_dict(dict(old, **{key: value}))
+    with pytest.raises(ValueError, match="unknown setting 'colour'"):
+        Config.from_dict(dict(old, colour=1))
+
+
+def test_evaluation_pairs_the_policy_with_the_expert_on_the_same_games():
+    """Against separate plays of those very games: greedy's captures per game, and the expert's."""
+    res = evaluate(greedy, 360, [4], games=6, seed=11)[0]
+    s = initial_states(4, 11, np.arange(6))
+    mine, theirs = play(s, greedy, fov=360).captures, play(initial_states(4, 11, np.arange(6)), "expert").captures
+    assert [g["index"] for g in res["per_game"]] == list(range(6))
+    assert [g["policy"] for g in res["per_game"]] == mine.tolist()
+    assert [g["expert"] for g in res["per_game"]] == theirs.tolist()
+    assert res["policy_captures"] == mine.mean() and res["ratio"] == mine.mean() / theirs.mean()
+    assert mine.sum() < theirs.sum()  # greedy is not the expert here
 
 
 def test_parse_sizes():
@@ -170,7 +225,7 @@ def test_parse_sizes():
 def test_model_folder_errors(tmp_path):
     with pytest.raises(ModelError, match="does not exist"):
         load_model(tmp_path / "nope")
-    good = export_model(TeamNet(Config(width=1, **TINY)), tmp_path / "good")
+    good = export_model(TeamNet(Config(arch="deepsets", width=1, **TINY)), tmp_path / "good")
     with pytest.raises(ModelError, match="width mismatch"):
         load_model(good, width=2)
     bad = tmp_path / "old"
@@ -196,20 +251,34 @@ def test_model_folder_errors(tmp_path):
 
 
 def test_tiny_training_resumes_reproducibly(tmp_path):
-    cfg = TrainConfig(iters=40, batch=16, dagger=1, dagger_games=2, ckpt_every=10, n_max=4, **TINY)
+    cfg = TrainConfig(arch="deepsets", bearing_loss=0.0, iters=40, batch=16, dagger=1, dagger_games=2,
+                      ckpt_every=10, n_max=4, probe_every=0, **TINY)
     a = train(cfg, tmp_path / "a", show_progress=False)
     b_dir = tmp_path / "b"
     train(cfg, b_dir, show_progress=False, minutes=0.0)  # stops after one step, checkpointed
+    assert torch.load(b_dir / "ckpt.pt", weights_only=False)["it"] < 40  # it really stopped early
+    assert load_model(b_dir).manifest["training"]["iters"] < 40
     b = train(cfg, b_dir, show_progress=False)  # resumes
     for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
         assert torch.equal(x, y), k
     m = load_model(tmp_path / "a")
-    assert m.manifest["training"]["iters"] == 40 and m.manifest["training"]["seed"] == 0
+    assert m.manifest["training"]["iters"] == 40 and m.manifest["training"]["seed"] == 1
+    assert load_model(b_dir).manifest["training"]["iters"] == 40
+
+
+def test_tiny_training_with_comm_dropout_and_dagger(tmp_path):
+    """Comm-dropout in the steps and in the DAgger games (played through sim.link's links)."""
+    cfg = TrainConfig(iters=6, batch=8, dagger=1, dagger_games=1, n_max=3, probe_every=0, comm_dropout=0.5,
+                      **TINY, **SCAN)
+    train(cfg, tmp_path, show_progress=False)
+    log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["dagger_round"] for r in log if "dagger_round" in r] == [0] and log[0]["added"] > 0
+    assert load_model(tmp_path).manifest["comm_dropout"] == 0.5
 
 
 def test_tiny_scan_trains_and_learns_a_bearing(tmp_path):
     """The shaped recipe: the action loss plus the bearing loss, which makes the message a sort key."""
-    cfg = TrainConfig(iters=200, batch=32, dagger=1, dagger_games=2, n_max=4, lr=3e-3, bearing_loss=1.0,
+    cfg = TrainConfig(iters=200, batch=32, dagger=1, dagger_games=2, n_max=4, lr=3e-3, probe_every=0,
                       **TINY, **SCAN)
     net = train(cfg, tmp_path, show_progress=False)
     m = load_model(tmp_path)
@@ -225,7 +294,8 @@ def test_tiny_scan_trains_and_learns_a_bearing(tmp_path):
 
 
 def test_manifest_records_the_probes(tmp_path):
-    cfg = TrainConfig(iters=20, batch=16, dagger=0, n_max=3, probe_every=10, probe_games=2, **TINY)
+    cfg = TrainConfig(arch="deepsets", bearing_loss=0.0, iters=20, batch=16, dagger=0, n_max=3, probe_every=10,
+                      probe_games=2, **TINY)
     train(cfg, tmp_path, show_progress=False)
     ev = load_model(tmp_path).manifest["evaluation"]
     assert ev["seed"] == 777 and ev["games"] == 2
@@ -235,15 +305,38 @@ def test_manifest_records_the_probes(tmp_path):
 
 
 def test_bad_train_config(tmp_path):
-    with pytest.raises(ValueError, match="--width"):
-        train(TrainConfig(width=9), tmp_path, show_progress=False)
-    with pytest.raises(ValueError, match="--comm-dropout"):
-        train(TrainConfig(comm_dropout=1.5), tmp_path, show_progress=False)
-    with pytest.raises(ValueError, match="--scan-core"):
-        train(TrainConfig(arch="scan", scan_core="lstm"), tmp_path, show_progress=False)
-    with pytest.raises(ValueError, match="--arch"):
-        train(TrainConfig(arch="lstm"), tmp_path, show_progress=False)
-    with pytest.raises(ValueError, match="--bearing-loss"):
-        train(TrainConfig(bearing_loss=1.0), tmp_path, show_progress=False)  # deepsets has no bearing
-    with pytest.raises(ValueError, match="--bearing exact"):
-        train(TrainConfig(arch="scan", bearing="exact", width=0), tmp_path, show_progress=False)
+    for cfg, flag in ((TrainConfig(width=9), "--width"), (TrainConfig(comm_dropout=1.5), "--comm-dropout"),
+                      (TrainConfig(arch="lstm"), "--arch"), (TrainConfig(fov=90), "--fov"),
+                      (TrainConfig(lr=0.0), "--lr"), (TrainConfig(dagger=-1), "--dagger"),
+                      (TrainConfig(batch=2, groups=4), "--batch"),
+                      (TrainConfig(arch="deepsets"), "--bearing-loss")):  # deepsets has no bearing
+        with pytest.raises(ValueError, match=flag):
+            train(cfg, tmp_path, show_progress=False)
+
+
+def test_defaults_are_the_shipped_recipe():
+    """TrainConfig's defaults, so `trainer train --fov 360 --width 1`, are what models/fov360-w1 was trained with."""
+    shipped = json.loads(open("models/fov360-w1/manifest.json").read())["training"]["config"]
+    assert TrainConfig.from_dict(shipped) == TrainConfig()
+    assert Config.from_dict(json.loads(open("models/fov360-w1/manifest.json").read())["network"]) == Config()
+    out = CliRunner().invoke(app, ["train", "--help"], terminal_width=200).output
+    assert "shipped recipe" in out and "--arch deepsets" in out
+    assert all(f"--{f.name.replace('_', '-')}" in out for f in fields(TrainConfig))  # every setting is an option
+
+
+def test_train_command_stops_resumes_and_refuses_another_config(tmp_path):
+    run, out = CliRunner(), tmp_path / "run"
+    first = run.invoke(app, ["train", *CLI_TINY, "--out", str(out), "--minutes", "0"])
+    assert first.exit_code == 0, first.output
+    assert "stopped at 1/20" in first.output
+    assert torch.load(out / "ckpt.pt", weights_only=False)["it"] < 20
+    second = run.invoke(app, ["train", *CLI_TINY, "--out", str(out)])
+    assert second.exit_code == 0, second.output
+    assert torch.load(out / "ckpt.pt", weights_only=False)["it"] == 20
+    m = load_model(out)
+    assert m.manifest["arch"] == "scan" and m.manifest["training"]["iters"] == 20
+    other = run.invoke(app, ["train", *CLI_TINY, "--out", str(out), "--hidden", "16"])
+    assert other.exit_code == 2
+    assert "different configuration" in other.output and "--hidden 8 there, 16 here" in other.output
+    bad = run.invoke(app, ["train", *CLI_TINY, "--out", str(tmp_path / "bad"), "--width", "9"])
+    assert bad.exit_code == 2 and "--width must be <= 7, got 9" in bad.output

@@ -1,83 +1,117 @@
-"""Shatter the team network into per-agent TorchScript `psi.pt` and `mu.pt` (DESIGN.md section 5).
+"""Shatter the team network into per-agent TorchScript `psi.pt` and `mu.pt` (docs/design.md section 5).
 
     psi.forward(own f32 (K,2), intr f32 (K,M,2), intr_mask bool (K,M)) -> uint8 (K,w)
     mu.forward(own, intr, intr_mask, msgs uint8 (K,J,w), msg_mask bool (K,J)) -> int64 (K,)
-`msgs` holds every message the agent received this step, its own included. The scripted
-files carry their own code, so loading them needs torch alone (see agentnet's loader).
+`msgs` holds every message the agent received this step, its own included. Both run the team network's
+own code (TeamNet.psi, TeamNet.mu) on its own modules; mu steps the scan's GRU by hand for a few agents
+(FewGRU), the same numbers in less time. The scripted files carry their own code, so loading them needs
+torch alone (see agentnet's loader). load_shipped() rebuilds the team network from such a folder.
 """
 
 from __future__ import annotations
 
 import copy
 import json
-import math
 from pathlib import Path
 
 import torch
 import torch.nn as nn
 
-from trainer.model import ACTIONS, LEVELS, Config, TeamNet, intruder_features
+from trainer.model import ACTIONS, LEVELS, BiGRU, Config, TeamNet, bearing_order
 
 FORMAT_VERSION = 1
+FEW = 64  # agents per call up to which FewGRU steps by hand; above, nn.GRU is faster
 
 
-class Rho(nn.Module):
-    """Perception, as TeamNet.perceive: rho (K, 2F) and the masked rho_a per intruder (K, M, F)."""
+def gru_weights(gru: nn.GRU) -> list[torch.Tensor]:
+    """A bias-free bidirectional nn.GRU layer's weights (gates r, z, n) as gru_steps takes them: input
+    (2, in, 3d), recurrent r and z (2, d, 2d), recurrent n (2, d, d); direction 0 forward, 1 backward."""
+    d = gru.hidden_size
+    wi = torch.stack([gru.weight_ih_l0, gru.weight_ih_l0_reverse]).detach()  # (2, 3d, in)
+    wh = torch.stack([gru.weight_hh_l0, gru.weight_hh_l0_reverse]).detach()  # (2, 3d, d)
+    return [wi.transpose(1, 2).contiguous(), wh[:, : 2 * d].transpose(1, 2).contiguous(),
+            wh[:, 2 * d:].transpose(1, 2).contiguous()]
 
-    def __init__(self, net: TeamNet):
+
+def gru_steps(xs: torch.Tensor, wi: torch.Tensor, wh_rz: torch.Tensor, wh_n: torch.Tensor,
+              every: bool = True) -> torch.Tensor:
+    """Two bias-free GRUs, as nn.GRU computes them, stepped together: xs (2, K, T, in) and the weights of
+    gru_weights -> every state (2, K, T, d), from a zero start, or (every=False) the last (2, K, d)."""
+    _, K, T, i = xs.shape
+    d = wh_n.shape[2]
+    gi = torch.bmm(xs.reshape(2, K * T, i), wi).reshape(2, K, T, 3 * d)  # all input terms at once
+    gi_rz, gi_n = gi[..., : 2 * d].unbind(2), gi[..., 2 * d:].unbind(2)  # per step, sliced once, not T times
+    h = xs.new_zeros(2, K, d)
+    out: list[torch.Tensor] = []
+    for t in range(T):  # few ops per step: at small batches their count is the cost
+        rz = torch.sigmoid(torch.baddbmm(gi_rz[t], h, wh_rz))  # (2, K, 2d): gates r, z
+        n = torch.tanh(torch.addcmul(gi_n[t], rz[..., :d], torch.bmm(h, wh_n)))
+        h = torch.lerp(n, h, rz[..., d:])  # (1 - z) n + z h
+        if every:
+            out.append(h)
+    return torch.stack(out, 2) if every else h
+
+
+class FewGRU(nn.Module):
+    """BiGRU for inference (frozen weights): nn.GRU for many agents; for a few (a robot, a container) both
+    directions in one hand-written step loop, and in the last layer only the steps that lead to the agent
+    (each direction stops there). At small batches the count of operations is the cost. The same numbers."""
+
+    def __init__(self, core: BiGRU):
         super().__init__()
-        self.rho_d, self.rho_a = net.rho_d, net.rho_a
-        self.body_frame = net.cfg.body_frame
+        self.grus = core.grus  # the same modules, so the state_dict keeps BiGRU's names
+        self.steps = [gru_weights(g) for g in core.grus]  # per layer, the weights laid out once
+        self.few = FEW
 
-    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        feats = self.rho_a(intruder_features(own, intr, self.body_frame)) * intr_mask.unsqueeze(-1).float()
-        return torch.cat([self.rho_d(own), feats.sum(-2)], -1), feats
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        h, on, at = bearing_order(me, x, b, ok)  # (K, T, d), (K, T, 1), (K,)
+        K = x.shape[0]
+        if K > self.few:
+            for gru in self.grus:
+                h = gru(h)[0] * on
+            return h[torch.arange(K, device=x.device), at]
+        for i in range(len(self.steps) - 1):
+            wi, wh_rz, wh_n = self.steps[i]
+            hs = gru_steps(torch.stack([h, torch.flip(h, [1])]), wi, wh_rz, wh_n)  # (2, K, T, d)
+            h = torch.cat([hs[0], torch.flip(hs[1], [1])], -1) * on
+        T = h.shape[1]
+        L = int(torch.maximum(at + 1, T - at).max())  # the longer way to the agent
+        j = torch.arange(L, device=x.device).unsqueeze(0)
+        idx = torch.stack([at.unsqueeze(1) - (L - 1) + j, at.unsqueeze(1) + (L - 1) - j])  # (2, K, L)
+        valid = ((idx >= 0) & (idx < T)).unsqueeze(-1).to(h.dtype)
+        seqs = torch.gather(h.unsqueeze(0).expand(2, -1, -1, -1), 2,
+                            idx.clamp(0, T - 1).unsqueeze(-1).expand(-1, -1, -1, h.shape[-1])) * valid
+        wi, wh_rz, wh_n = self.steps[-1]
+        hs = gru_steps(seqs, wi, wh_rz, wh_n, every=False)  # each way ends at the agent; zeros in front stay zero
+        return torch.cat([hs[0], hs[1]], -1)
+
+
+def part(mod: nn.Module, drop: tuple[str, ...] = (), **swap: nn.Module) -> nn.Module:
+    """A shallow copy of `mod` (the same tensors) without the children `drop` and with `swap`'s in place
+    of theirs: psi.pt and mu.pt each hold only what they run."""
+    out = copy.copy(mod)
+    out._modules = {k: swap.get(k, m) for k, m in mod._modules.items() if k not in drop}
+    return out
 
 
 class Psi(nn.Module):
+    """psi = tau . rho, one agent per row: TeamNet.psi on rho_d, rho_a and tau."""
+
     def __init__(self, net: TeamNet):
         super().__init__()
-        self.rho, self.tau, self.msg_bn = Rho(net), net.tau, net.msg_bn
-        self.width = net.cfg.width
-        self.exact = net.cfg.bearing == "exact"
+        self.net = part(net, drop=("scan", "sigma", "nu"))
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor) -> torch.Tensor:
-        v = torch.sigmoid(self.msg_bn(self.tau(self.rho(own, intr, intr_mask)[0])))
-        if self.exact:  # byte 0 is the sender's own angle (the oracle protocol of bearing "exact")
-            ang = torch.remainder(torch.atan2(own[:, 1], own[:, 0]) / (2 * math.pi), 1.0)
-            v = torch.cat([ang.unsqueeze(-1), v[:, 1:]], -1)
-        return torch.round(v * 255.0)[:, : self.width].to(torch.uint8)
-
-
-class ScanMu(nn.Module):
-    """mu of arch "scan": the same Scan module the team network trains."""
-
-    def __init__(self, net: TeamNet):
-        super().__init__()
-        self.rho, self.scan = Rho(net), net.scan
-
-    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
-                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
-        return torch.argmax(self.logits(own, intr, intr_mask, msgs, msg_mask), -1) - 1
-
-    def logits(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
-               msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
-        rho, feats = self.rho(own, intr, intr_mask)
-        return self.scan(own, rho, feats, intr, intr_mask, msgs.float() / 255.0, msg_mask)
-
-
-def make_mu(net: TeamNet) -> nn.Module:
-    """The per-agent mu of either architecture."""
-    return ScanMu(net) if net.cfg.arch == "scan" else Mu(net)
+        return self.net.psi(own, intr, intr_mask)
 
 
 class Mu(nn.Module):
+    """mu, one agent per row: TeamNet.mu, with the scan's core as FewGRU. Messages arrive as bytes."""
+
     def __init__(self, net: TeamNet):
         super().__init__()
-        self.rho, self.sigma, self.nu = Rho(net), net.sigma, net.nu
-        self.width = net.cfg.width
-        self.feat = net.cfg.feat
+        few = {"scan": part(net.scan, core=FewGRU(net.scan.core))} if hasattr(net, "scan") else {}
+        self.net = part(net, drop=("tau",), **few)
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                 msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
@@ -85,13 +119,7 @@ class Mu(nn.Module):
 
     def logits(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
-        rho = self.rho(own, intr, intr_mask)[0]
-        if self.width == 0:
-            heard = torch.zeros(rho.shape[0], self.feat)
-        else:
-            vals = msgs.float() / 255.0  # LEVELS
-            heard = (self.sigma(vals) * msg_mask.unsqueeze(-1).float()).sum(-2)
-        return self.nu(torch.cat([rho, heard], -1))
+        return self.net.mu(own, intr, intr_mask, msgs.float() / 255.0, msg_mask)  # LEVELS
 
 
 def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Path:
@@ -103,7 +131,7 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
     for p in net.parameters():
         p.requires_grad_(False)
     torch.jit.script(Psi(net)).save(str(out / "psi.pt"))
-    torch.jit.script(make_mu(net)).save(str(out / "mu.pt"))
+    torch.jit.script(Mu(net)).save(str(out / "mu.pt"))
     cfg: Config = net.cfg
     manifest = {
         "format_version": FORMAT_VERSION,
@@ -121,3 +149,58 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
     manifest.update(extra or {})
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return out
+
+
+def load_shipped(folder: str | Path) -> TeamNet:
+    """The team network of an exported folder, rebuilt from its manifest's "network" settings and the
+    weights inside its psi.pt and mu.pt (any export so far: a parameter is found by its name's ending,
+    whatever wrapper the export put around it)."""
+    folder = Path(folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    net = TeamNet(Config.from_dict(manifest["network"]))
+    scripted: dict[str, torch.Tensor] = {}
+    for f in ("psi.pt", "mu.pt"):
+        scripted.update(torch.jit.load(str(folder / f), map_location="cpu").state_dict())
+    state = {}
+    for name in net.state_dict():
+        found = {k: v for k, v in scripted.items() if k == name or k.endswith("." + name)}
+        if not found:
+            raise ValueError(f"{folder}: no weights for {name} in psi.pt or mu.pt")
+        first = next(iter(found.values()))
+        if any(not torch.equal(v, first) for v in found.values()):
+            raise ValueError(f"{folder}: psi.pt and mu.pt hold different weights for {name}")
+        state[name] = first
+    net.load_state_dict(state)
+    return net.eval()
+
+
+def same_actions(a: str | Path, b: str | Path, n: int = 9, games: int = 64) -> bool:
+    """Whether two model folders give the same bytes (psi) and actions (mu), torch.equal, on the same
+    observations of n vs n games (every agent hears every teammate): all games in one call, and one game
+    per call (a call for a few agents, a robot or a container, takes FewGRU's path)."""
+    import numpy as np
+
+    from agentnet.model import load_model
+    from sim.game import initial_states
+    from sim.observe import observe
+
+    ma, mb = load_model(a), load_model(b)
+    s = initial_states(n, 4242, np.arange(games))
+    o = observe(s.phi, s.d_alive, s.p, s.i_alive, ma.manifest["fov"])
+    K = games * n
+    own = torch.from_numpy(o.own.astype(np.float32)).reshape(K, 2)
+    intr = torch.from_numpy(o.intr.astype(np.float32)).reshape(K, n, 2)
+    seen = torch.from_numpy(o.intr_mask).reshape(K, n)
+    msg = ma.psi(own, intr, seen)
+    if not torch.equal(msg, mb.psi(own, intr, seen)):
+        return False
+    team = msg.reshape(games, 1, n, -1).expand(games, n, n, msg.shape[-1]).reshape(K, n, -1).contiguous()
+    heard = torch.ones(K, n, dtype=torch.bool)
+    if not torch.equal(ma.mu(own, intr, seen, team, heard), mb.mu(own, intr, seen, team, heard)):
+        return False
+    for g in range(0, K, n):
+        args = own[g:g + n], intr[g:g + n], seen[g:g + n]
+        got = team[g:g + n], heard[g:g + n]
+        if not (torch.equal(ma.psi(*args), mb.psi(*args)) and torch.equal(ma.mu(*args, *got), mb.mu(*args, *got))):
+            return False
+    return True

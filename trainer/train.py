@@ -3,7 +3,9 @@
 Every step draws one team size (N defenders, M intruders, biased toward large teams) and a
 batch of states of that size: random placements, or (after the first DAgger round) states
 visited by the policy's own closed-loop games, all labelled by the expert. The loss is cross
-entropy on the defenders the expert employs; the rest are "don't care".
+entropy on the defenders the expert employs; the rest are "don't care". With comm-dropout, the
+messages that arrive are drawn by the project's link model (sim.link), as `trainer eval` and the
+runtime draw them: a pure function of the seed, the state's place in the step, the step and the link.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import json
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -20,99 +22,76 @@ import torch
 import torch.nn.functional as F
 
 from sim.game import initial_states
+from sim.link import LinkSpec, TeamLinks
 from sim.rollout import play
 from trainer.data import Pool, label, random_states, size_weights, visited
 from trainer.evaluate import team_policy
-from trainer.export import Psi, export_model, make_mu
-from trainer.model import ARCHS, BEARINGS, SCAN_CORES, Config, TeamNet, param_count
+from trainer.export import Mu, Psi, export_model
+from trainer.model import Config, TeamNet, option, param_count
 
 
 @dataclass
-class TrainConfig:
-    arch: str = "deepsets"
-    fov: int = 360
-    width: int = 1
-    comm_dropout: float = 0.0
-    dagger: int = 4  # DAgger rounds, spread evenly over the run
-    dagger_games: int = 24  # games per team size per round
-    pool_frac: float = 0.5  # share of batches drawn from on-policy states once there are some
-    iters: int = 12_000
-    batch: int = 256  # states per step (each with N agents)
-    groups: int = 4  # team sizes mixed in one step
-    lr: float = 1e-3
-    seed: int = 0
-    hidden: int = 128
-    layers: int = 3
-    feat: int = 128
-    body_frame: bool = True
-    msg_norm: bool = False
-    msg_l1: float = 0.0
-    msg_l2: float = 0.0
-    scan_dim: int = 64
-    scan_layers: int = 1
-    scan_core: str = "halves"
-    scan_context: int = 0
-    scan_stride: int = 1
-    bearing: str = "learned"
-    bearing_loss: float = 0.0  # scan: weight of 1 - cos(decoded - true sender bearing), training only
-    n_max: int = 9  # largest team size in training (defenders and intruders)
-    size_bias: float = 1.5  # sizes drawn ~ k**size_bias (half the mass), uniform otherwise
-    ckpt_every: int = 500
-    probe_every: int = 0  # if > 0: closed-loop probe (paired with the expert) every this many steps
-    probe_games: int = 60
+class TrainConfig(Config):
+    """A training run: the network's settings (Config) and the recipe's. `trainer train` takes every field
+    as an option, with the help text declared here, and every default is the shipped recipe
+    (models/fov360-w1)."""
+
+    bearing_loss: float = option(1.0, "scan: weight of a training-only loss that makes the decoded message a "
+                                 "bearing: 1 - cos(decoded - the sender's true angle). 0 for deepsets.", min=0.0)
+    dagger: int = option(2, "DAgger rounds, spread evenly over the run: states from the policy's own games, "
+                         "expert-labelled.", min=0)
+    dagger_games: int = option(24, "Games per team size in each DAgger round.", min=1)
+    pool_frac: float = option(0.5, "Share of the batches drawn from DAgger states once there are some.",
+                              min=0.0, max=1.0)
+    iters: int = option(6800, "Optimizer steps.", min=1)
+    batch: int = option(256, "States per step.", min=1)
+    groups: int = option(4, "Team sizes mixed in one step (the batch is split between them).", min=1)
+    lr: float = option(1e-3, "Adam learning rate (cosine decay to 5 %).", gt=0.0)
+    seed: int = option(1, "Training seed (evaluate on another).")
+    n_max: int = option(9, "Largest team size in training (defenders and intruders).", min=1)
+    size_bias: float = option(1.5, "Half of the sizes are drawn ~ k**SIZE_BIAS, the rest uniformly.")
+    ckpt_every: int = option(500, "Steps between checkpoints (OUT/ckpt.pt).", min=1)
+    probe_every: int = option(3400, "Steps between closed-loop probes: policy/expert captures at n = 3, 6, 9, "
+                              "15 on paired games, logged and kept in the manifest (0: none).", min=0)
+    probe_games: int = option(60, "Games per size in each probe.", min=1)
 
     def model_config(self) -> Config:
-        return Config(arch=self.arch, width=self.width, fov=self.fov, hidden=self.hidden, layers=self.layers,
-                      feat=self.feat, body_frame=self.body_frame, msg_norm=self.msg_norm,
-                      comm_dropout=self.comm_dropout, scan_dim=self.scan_dim, scan_layers=self.scan_layers,
-                      scan_core=self.scan_core, scan_context=self.scan_context,
-                      scan_stride=self.scan_stride, bearing=self.bearing)
+        return Config(**{f.name: getattr(self, f.name) for f in fields(Config)})
 
 
 def check(cfg: TrainConfig) -> None:
-    problems = []
-    if cfg.fov not in (360, 180):
-        problems.append(f"--fov must be 360 or 180, got {cfg.fov}")
-    if cfg.arch not in ARCHS:
-        problems.append(f"--arch must be one of {', '.join(ARCHS)}, got {cfg.arch!r}")
-    if cfg.bearing not in BEARINGS:
-        problems.append(f"--bearing must be one of {', '.join(BEARINGS)}, got {cfg.bearing!r}")
-    elif cfg.bearing == "exact" and (cfg.arch != "scan" or cfg.width < 1):
-        problems.append("--bearing exact needs --arch scan and --width >= 1")
-    if cfg.bearing_loss < 0 or (cfg.bearing_loss > 0 and cfg.arch != "scan"):
-        problems.append(f"--bearing-loss must be >= 0 and needs --arch scan, got {cfg.bearing_loss}")
-    if cfg.scan_core not in SCAN_CORES:
-        problems.append(f"--scan-core must be one of {', '.join(SCAN_CORES)}, got {cfg.scan_core!r}")
-    if cfg.scan_stride not in (1, 2) or (cfg.scan_stride == 2 and cfg.scan_core != "bigru"):
-        problems.append(f"--scan-stride must be 1 or 2, and 2 needs --scan-core bigru; got {cfg.scan_stride}")
-    if cfg.scan_context < 0:
-        problems.append(f"--scan-context must be >= 0, got {cfg.scan_context}")
-    if not 0 <= cfg.width <= 7:
-        problems.append(f"--width must be 0..7, got {cfg.width}")
-    if not 0 <= cfg.comm_dropout < 1:
-        problems.append(f"--comm-dropout must be in [0, 1), got {cfg.comm_dropout}")
+    """Raise ValueError naming every option outside its rule (declared with the field) or at odds with another."""
+    problems = cfg.problems()
+    if cfg.bearing_loss > 0 and cfg.arch != "scan":
+        problems.append(f"--bearing-loss needs --arch scan (use --bearing-loss 0), got {cfg.bearing_loss}")
     if cfg.batch < cfg.groups:
         problems.append(f"--batch must be >= --groups ({cfg.groups}), got {cfg.batch}")
-    for name in ("dagger", "dagger_games", "iters", "batch", "groups", "hidden", "layers", "feat", "n_max",
-                 "ckpt_every", "scan_dim", "scan_layers"):
-        v = getattr(cfg, name)
-        if v < (0 if name == "dagger" else 1):
-            problems.append(f"--{name.replace('_', '-')} must be >= {0 if name == 'dagger' else 1}, got {v}")
-    if not cfg.lr > 0:
-        problems.append(f"--lr must be > 0, got {cfg.lr}")
     if problems:
         raise ValueError("; ".join(problems))
 
 
+def links(cfg: TrainConfig, it: int, group: int, B: int, N: int) -> torch.Tensor | None:
+    """Comm-dropout: which messages of step `it` arrive, (B, N, N) bool [receiver, sender], drawn by the
+    project's link model (sim.link) for games group * B .. group * B + B - 1; None without dropout."""
+    if not cfg.comm_dropout:
+        return None
+    games = np.arange(B) + group * B
+    return torch.from_numpy(TeamLinks(LinkSpec(drop=cfg.comm_dropout), cfg.seed, games, N).heard(it))
+
+
 def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
-    """Play closed-loop games with the current policy and keep every 4th visited state."""
+    """Play closed-loop games with the current policy (through links that drop messages as comm-dropout
+    does) and keep every 4th visited state."""
     net.eval()
-    policy = team_policy(Psi(net), make_mu(net), drop=cfg.comm_dropout, seed=cfg.seed * 7919 + rnd)
+    policy = team_policy(Psi(net), Mu(net))
+    link = LinkSpec(drop=cfg.comm_dropout)
     added = 0
     for n in range(1, cfg.n_max + 1):
-        games = max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max)))
-        s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, np.arange(games))
-        states = visited(play(s0, policy, fov=cfg.fov, record=True).traj, every=4)
+        games = np.arange(max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max))))
+        s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, games)
+        res = play(s0, policy, fov=cfg.fov, record=True, link=link, link_seed=cfg.seed * 7919 + rnd * 100 + n,
+                   indices=games)
+        states = visited(res.traj, every=4)
         pool.add(*states)
         added += len(states[0])
     net.train()
@@ -130,7 +109,7 @@ def probe(net: TeamNet, cfg: TrainConfig) -> dict[int, float]:
     from trainer.evaluate import evaluate
 
     net.eval()
-    res = evaluate(team_policy(Psi(net), make_mu(net)), cfg.fov, list(PROBE_SIZES), cfg.probe_games, PROBE_SEED)
+    res = evaluate(team_policy(Psi(net), Mu(net)), cfg.fov, list(PROBE_SIZES), cfg.probe_games, PROBE_SEED)
     net.train()
     return {r["n"]: round(r["ratio"], 4) for r in res}
 
@@ -154,10 +133,14 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     ckpt = out / "ckpt.pt"
     if resume and ckpt.exists():
         st = torch.load(ckpt, weights_only=False)
-        saved, now, default = st["cfg"], asdict(cfg), asdict(TrainConfig())
-        # Options added since the checkpoint was written count as their defaults.
-        if any(saved.get(k, default[k]) != v for k, v in now.items()) or set(saved) - set(now):
-            raise ValueError(f"{ckpt} was made with a different configuration; use a new --out or --no-resume")
+        try:  # an older checkpoint's settings, read as Config.from_dict reads them
+            saved = TrainConfig.from_dict(st["cfg"])
+        except ValueError as e:
+            raise ValueError(f"{ckpt} cannot be resumed: {e}; use a new --out or --no-resume") from None
+        if differ := [f"--{f.name.replace('_', '-')} {getattr(saved, f.name)} there, {getattr(cfg, f.name)} here"
+                      for f in fields(cfg) if getattr(saved, f.name) != getattr(cfg, f.name)]:
+            raise ValueError(f"{ckpt} was made with a different configuration ({'; '.join(differ)}); "
+                             "use a new --out or --no-resume")
         net.load_state_dict(st["net"])
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
@@ -196,8 +179,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 log.write(json.dumps({"it": it, "dagger_round": dagger_at[it], "added": added,
                                       "pool": len(pool)}) + "\n")
             # A step mixes `groups` sizes: one size per step makes the gradient swing between sizes.
-            logit_parts, label_parts, msgs, bear = [], [], [], []
-            for _ in range(cfg.groups):
+            logit_parts, label_parts, bear = [], [], []
+            for group in range(cfg.groups):
                 if len(pool) and rng.random() < cfg.pool_frac:
                     states = pool.sample(rng, cfg.batch // cfg.groups,
                                          {n: weights[n - 1] for n in range(1, cfg.n_max + 1)})
@@ -205,21 +188,17 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                     N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
                     states = random_states(rng, cfg.batch // cfg.groups, N, M)
                 b = label(*states, cfg.fov)
-                lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, cfg.comm_dropout, aux=True)
+                heard = links(cfg, it, group, *b.agent_mask.shape)
+                lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard, aux=True)
                 bear.append(err[b.agent_mask])
                 logit_parts.append(lg[b.employed])
                 label_parts.append(b.label[b.employed])
-                if cfg.msg_l1 or cfg.msg_l2:
-                    msgs.append(net.encode(net.perceive(b.own, b.intr, b.intr_mask))[b.agent_mask])
             logits, labels = torch.cat(logit_parts), torch.cat(label_parts)
             if len(labels) == 0:
                 continue
             loss = F.cross_entropy(logits, labels)  # every employed defender weighs the same
             if cfg.bearing_loss:  # teach the message to carry the sender's bearing, the scan's sort key
                 loss = loss + cfg.bearing_loss * torch.cat(bear).mean()
-            if msgs:
-                msg = torch.cat(msgs)
-                loss = loss + cfg.msg_l1 * msg.abs().mean() + cfg.msg_l2 * (msg**2).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
