@@ -219,7 +219,7 @@ def _progress_bar():
 
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
-            log_level: str, secure: Path | None = None) -> dict:
+            log_level: str, secure: Path | None = None, games: int | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -228,6 +228,10 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
         sc = load(scenario, model)
     except ScenarioError as e:
         _fail(str(e))
+    if games is not None:  # the scenario's faults, if any, were checked against its own games
+        from dataclasses import replace
+
+        sc = replace(sc, games=games)
     cb, bar = _progress_bar()
 
     def started(team: str, logdir: Path) -> None:
@@ -300,6 +304,8 @@ def demo(
     model: Annotated[str, typer.Option("--model", help="model folder; if the default is not there yet, "
                                        "another one under models/ is used, with a note")] = "models/fov180-w2",
     out: Annotated[Path, typer.Option("--out", help="folder for demo.png and demo.json")] = Path("out/demo"),
+    games: Annotated[int | None, typer.Option("--games", min=1, help="games per link condition (default: the "
+                                              "demo scenario's 5); fewer for a quicker look")] = None,
     log_level: LogLevel = "warning",
 ) -> None:
     """The main job: the shipped model as 7 agent processes, clean links vs 30% drop.
@@ -318,7 +324,8 @@ def demo(
         _fail(str(e))
     if note:
         typer.echo(f"note: {note}", err=True)
-    rep = _launch(DEMO_SCENARIO, str(path), _zopts(None, None, None, None, None), [], None, True, log_level)
+    rep = _launch(DEMO_SCENARIO, str(path), _zopts(None, None, None, None, None), [], None, True, log_level,
+                  games=games)
     typer.echo(table(rep))
     import numpy as np
 

@@ -15,6 +15,10 @@ What the agents share is the process: one model, one Zenoh session, one lock and
   ms at most, until all the hosted agents in play have theirs), and mu once for every agent whose
   messages are in, then publishes. A hosted teammate's message is handed over in-process (its
   receiver's link still decides its fate); only remote teammates need the wire for it.
+A thread that dies of an unexpected exception (a callback, the message thread, the main loop) logs its name and
+the exception and ends the process with CRASH_EXIT: the simulator sees the agents leave and the launcher's report
+shows the exit code, rather than a deaf process that still looks alive. Bad wire data is no such exception: it is
+dropped and counted where it is decoded.
 One session per container, not one per hosted agent: the router then fans a message out once per
 process, not once per agent, and the process wakes once per delivery batch, not K times.
 """
@@ -46,6 +50,9 @@ POLL_S = 0.5  # the main loop wakes at least this often (signals, parent check)
 # agents in play to have theirs, so it runs once for all of them (only a lost observation makes it wait).
 GATHER_S = 0.01
 INF = float("inf")
+# The exit code of a container one of whose threads died of an unexpected exception (EX_SOFTWARE): the launcher's
+# report shows it under agent_exit_codes, and the simulator sees the agents' liveliness tokens go.
+CRASH_EXIT = 70
 
 
 def id_list(ids: list[int]) -> str:
@@ -82,11 +89,41 @@ class Container:
         self.stop = False
         self.gather_until = INF
         self.msgs = None  # the msg/* subscriber, while any hosted agent listens
+        self.msgs_closing: threading.Event | None = None  # set before self.msgs is undeclared: its pump may end
         self.subscribed = False
+        self.exit = os._exit  # how a dead thread ends the process (a test replaces it)
+        self.dying = threading.Lock()
 
     @property
     def label(self) -> str:
         return f"agent {self.agents[0].id}" if len(self.agents) == 1 else f"agents {id_list(list(self.by_id))}"
+
+    # Threads that die --------------------------------------------------------------------------------------
+
+    def _die(self, thread: str, e: BaseException) -> None:
+        """A thread of this process died of an unexpected exception: say which and why, and exit at once with
+        CRASH_EXIT. A process that lives on without its pump, its callbacks or its loop is a deaf agent that
+        the simulator and the launcher's report would still count as up; an exit is a crash they both see.
+        Bad wire data never gets here: it is dropped and counted where it is decoded."""
+        if not self.dying.acquire(blocking=False):
+            return  # another thread is already taking the process down
+        log.critical("%s: thread %r died: %s: %s; exiting with code %d", self.label, thread, type(e).__name__, e,
+                     CRASH_EXIT, exc_info=e)
+        for h in logging.getLogger().handlers + log.handlers:
+            try:
+                h.flush()
+            except Exception:  # the exit must happen whatever the log does
+                pass
+        self.exit(CRASH_EXIT)
+
+    def _guarded(self, thread: str, fn):
+        """fn, run on another thread (zenoh's callbacks): any exception out of it ends the process (_die)."""
+        def run(*args):
+            try:
+                fn(*args)
+            except BaseException as e:  # every death is loud
+                self._die(thread, e)
+        return run
 
     # Zenoh side (callbacks and the message thread) ------------------------------------------------------
 
@@ -127,10 +164,16 @@ class Container:
         hosted agents' own messages are handed over in-process."""
         sub = z.declare_subscriber(self.keys.msg("*"), zenoh.handlers.FifoChannel(1024),
                                    allowed_origin=zenoh.Locality.REMOTE)
-        threading.Thread(target=self._pump, args=(sub.handler,), daemon=True, name="msgs").start()
+        self.msgs_closing = closing = threading.Event()
+        threading.Thread(target=self._pump, args=(sub.handler, closing), daemon=True, name="msgs").start()
         return sub
 
-    def _pump(self, handler) -> None:
+    def _unsubscribe_msgs(self) -> None:
+        self.msgs_closing.set()  # first: the pump's ZError that follows is the end, not a death
+        self.msgs.undeclare()
+        self.msgs = None
+
+    def _pump(self, handler, closing: threading.Event) -> None:
         try:
             while True:
                 batch = [handler.recv()]
@@ -141,8 +184,11 @@ class Container:
                     for s in batch:
                         self._msg(str(s.key_expr), s.payload.to_bytes(), now)
                     self._wake_if_due()
-        except zenoh.ZError:  # undeclared: the channel is closed
-            pass
+        except zenoh.ZError as e:
+            if not closing.is_set():  # the channel closed under a subscriber still in use: deaf from now on
+                self._die("msgs", e)
+        except BaseException as e:  # every death is loud
+            self._die("msgs", e)
 
     def _msg(self, key: str, payload: bytes, arrived: float) -> None:
         """A message from another process: decoded once, offered to every hosted agent that listens."""
@@ -196,11 +242,13 @@ class Container:
             self.z = z
             self.msgs = self._subscribe_msgs(z)
             self.subscribed = True
-            subs = [z.declare_subscriber(k.obs(a.id), cb(lambda s, a=a: self._on_obs(a, s), indirect=False))
+            on_obs = self._guarded("obs callback", self._on_obs)
+            subs = [z.declare_subscriber(k.obs(a.id), cb(lambda s, a=a: on_obs(a, s), indirect=False))
                     for a in self.agents]
-            subs += [z.declare_subscriber(k.ctl, cb(self._on_ctl, indirect=False)),
-                     z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False),
-                                                       history=True)]
+            subs += [z.declare_subscriber(k.ctl, cb(self._guarded("ctl callback", self._on_ctl), indirect=False)),
+                     z.liveliness().declare_subscriber(
+                         k.alive("*"), cb(self._guarded("liveliness callback", self._on_alive), indirect=False),
+                         history=True)]
             # Messages are not express, so the router may batch them; actions are (the simulator waits on them).
             pubs = {a.id: {"msg": z.declare_publisher(k.msg(a.id), congestion_control=BLOCK),
                            "act": z.declare_publisher(k.act(a.id), express=True, congestion_control=BLOCK)}
@@ -215,7 +263,12 @@ class Container:
             try:
                 with torch.inference_mode():
                     self._loop(pubs)
+            except BaseException as e:  # psi, mu, timers, publishing: the main thread died
+                self._die("main", e)
+                return CRASH_EXIT  # only where self.exit returns (a test)
             finally:
+                if self.msgs_closing is not None:
+                    self.msgs_closing.set()
                 for t in tokens:
                     t.undeclare()
                 for s in subs + ([self.msgs] if self.msgs is not None else []):
@@ -268,8 +321,7 @@ class Container:
         if want:
             self.msgs = self._subscribe_msgs(self.z)
         else:
-            self.msgs.undeclare()
-            self.msgs = None
+            self._unsubscribe_msgs()
         with self.lock:
             self.subscribed = want
 

@@ -212,7 +212,7 @@ def secured(sc: Scenario, folder: Path, zopts: ZenohOptions) -> tuple[str, dict[
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
            on_start=None, secure: Path | None = None) -> dict:
-    """Run a scenario to the end and return its report: the results dict of DESIGN.md section 7 (one per
+    """Run a scenario to the end and return its report: the results dict of docs/design.md, section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
     `on_start(team, logs)` is called once the router is up. `secure`: a folder made by `agentnet secure
     init`: every link is TLS with the role's certificate and password, and the router enforces the ACL."""

@@ -13,14 +13,25 @@ import pytest
 
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory) -> Path:
-    """A tiny exported model (width 2, fov 360): trainer.export.export_model(TeamNet(...))."""
+    """A tiny exported Deep-Sets model (width 2, fov 360): trainer.export.export_model(TeamNet(...))."""
     import torch
 
     from trainer.export import export_model
     from trainer.model import Config, TeamNet
 
     torch.manual_seed(0)
-    return export_model(TeamNet(Config(width=2, hidden=8, feat=8, layers=2)), tmp_path_factory.mktemp("tiny"))
+    net = TeamNet(Config(arch="deepsets", width=2, hidden=8, feat=8, layers=2))
+    return export_model(net, tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture(autouse=True)
+def _temp_in_tmp_path(tmp_path, monkeypatch):
+    """Temporary folders go under the test's tmp_path, which pytest prunes: a launch without `logs` keeps its
+    agents' logs in a tempfile.mkdtemp folder, in this process and in every CLI child (TMPDIR)."""
+    import tempfile
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
 
 
 @pytest.fixture

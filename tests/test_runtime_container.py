@@ -4,10 +4,12 @@ Real launches (real processes, real Zenoh sessions through the launcher's router
 grouping of 4 agents plays exactly trainer eval's games on clean links, and exactly the games that the
 links' seeded draws predict on lossy ones; a container is killed whole and restarted whole."""
 
+import logging
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -17,11 +19,11 @@ import torch
 from agentnet import wire
 from agentnet.batch import msg_batch, obs_batch
 from agentnet.launcher import launch
-from agentnet.link import Link, LinkSpec
+from agentnet.link import LinkSpec
 from agentnet.model import load_model
 from agentnet.scenario import ScenarioError, parse
 from sim.rollout import rollout
-from trainer.evaluate import team_policy
+from trainer.evaluate import evaluate, team_policy
 
 CLI = [sys.executable, "-m", "agentnet.cli"]
 
@@ -122,33 +124,6 @@ def counters(traj_alive: np.ndarray, steps: list[int]) -> tuple[np.ndarray, np.n
     return sent, heard
 
 
-def lossy_reference(model, n: int, seed: int, games: int, drop: float) -> list[np.ndarray]:
-    """The runtime's lockstep games at independent drop `drop`, played in-process: receiver r hears sender s at
-    tick t exactly when agentnet.link's seeded draw for (seed, s, r, t) delivers. Ticks run on across games.
-    Returns each game's phi trajectory (steps + 1, N)."""
-    m = load_model(model)
-    links = {(s, r): Link(LinkSpec(drop=drop), seed, s, r) for s in range(n) for r in range(n)}
-    tick = [0]
-
-    @torch.no_grad()
-    def policy(obs):
-        B, N, M, _ = obs.intr.shape
-        own = torch.from_numpy(obs.own.astype(np.float32)).reshape(N, 2)
-        intr = torch.from_numpy(obs.intr.astype(np.float32)).reshape(N, M, 2)
-        seen = torch.from_numpy(obs.intr_mask).reshape(N, M)
-        msg = m.psi(own, intr, seen)
-        heard = np.zeros((N, N), bool)
-        for r in range(N):
-            for s in range(N):
-                heard[r, s] = obs.agent_mask[0, s] and (s == r or bool(links[s, r].offer(tick[0])))
-        tick[0] += 1
-        act = m.mu(own, intr, seen, msg.expand(N, N, m.width).contiguous(), torch.from_numpy(heard))
-        return np.where(obs.agent_mask, act.numpy().reshape(1, N), 0)
-
-    return [rollout(n, seed, indices=[i], policy=policy, fov=m.fov, record=True).traj["phi"][:, 0]
-            for i in range(games)]
-
-
 @pytest.mark.usefixtures("no_leaks")
 @pytest.mark.parametrize("processes", [[[0, 1, 2, 3]], [[0, 1], [2, 3]], [[0, 2], [3], [1]]],
                          ids=["1x4", "2x2", "mixed"])
@@ -161,6 +136,8 @@ def test_grouped_lockstep_plays_trainer_eval_games(tiny_model, team, processes):
     ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True)
     per = clean["results"][0]["per_game"]
     assert [g["policy"] for g in per] == ref.captures.tolist()
+    (ev,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)  # trainer eval: its own expert rollouts
+    assert [(g["expert"], g["policy"]) for g in per] == [(g["expert"], g["policy"]) for g in ev["per_game"]]
     np.testing.assert_array_equal(clean["traj"]["phi"], ref.traj["phi"])  # step for step
     # Each hosted agent is its own agent in the report: its own counters, the same as in a process of its own.
     sent, heard = counters(ref.traj["d_alive"], [g["steps"] for g in per])
@@ -175,9 +152,10 @@ def test_grouped_lockstep_plays_trainer_eval_games(tiny_model, team, processes):
     assert hosts == sorted(sorted(g) for g in processes)
     for ids in clean["processes"].values():
         assert len({agents[str(i)]["process"] for i in ids}) == 1
-    # Lossy links: each receiver's own seeded draws, wherever it runs.
-    for g, phi in enumerate(lossy_reference(tiny_model, n, seed, games, 0.3)):
-        np.testing.assert_array_equal(lossy["traj"]["phi"][:len(phi), g], phi)
+    # Lossy links: each receiver's own seeded draws (sim.link), wherever it runs, as trainer eval draws them.
+    ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
+                  link=LinkSpec(drop=0.3))
+    np.testing.assert_array_equal(lossy["traj"]["phi"], ref.traj["phi"])
     assert 0.2 < lossy["link"]["measured_drop_rate"] < 0.4
     assert lossy["malformed"] == 0 and lossy["missing_acts"] == {}
     assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
@@ -224,3 +202,138 @@ def test_container_stops_cleanly_on_sigterm(tiny_model, team, no_leaks):
     assert "agents 0,2,5 up in" in out
     for i in (0, 2, 5):
         assert f"agent {i} exits: 0 ticks acted" in out
+
+
+# Threads that die --------------------------------------------------------------------------------------------
+
+def _die_in(model, team, monkeypatch, caplog, method: str, trigger) -> tuple[list[int], int, str]:
+    """Run a real Container (its own zenoh session, in this process) whose Agent.`method` raises, and poke it
+    from a second session with trigger(session, keys). Returns (exit codes it asked for, run()'s code, log)."""
+    from agentnet.agent import Agent
+    from agentnet.container import Container
+    from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+
+    def boom(self, *a, **kw):
+        raise RuntimeError(f"injected into Agent.{method}")
+
+    monkeypatch.setattr(Agent, method, boom)
+    ep = free_tcp_endpoint()
+    c = Container([0], load_model(model), team, ZenohOptions(listen=[ep], multicast=False))
+    codes: list[int] = []
+    died = threading.Event()
+
+    def fake_exit(code: int) -> None:  # instead of os._exit: the test process lives on
+        codes.append(code)
+        died.set()
+
+    c.exit = fake_exit
+    keys = wire.Keys(team)
+
+    def poke() -> None:
+        with open_session(ZenohOptions(connect=[ep], multicast=False)) as z:
+            up = threading.Event()
+            sub = z.liveliness().declare_subscriber(keys.alive(0), lambda s: up.set(), history=True)
+            end = time.monotonic() + 20
+            while not (up.is_set() or died.is_set()) and time.monotonic() < end:  # the main loop may die first
+                time.sleep(0.05)
+            if up.is_set() and not died.is_set():
+                time.sleep(0.2)  # the container's subscribers are declared before its token
+                trigger(z, keys)
+                died.wait(10)
+            sub.undeclare()
+        c.stop = True
+
+    th = threading.Thread(target=poke, daemon=True)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    th.start()
+    try:
+        with caplog.at_level(logging.INFO, logger="agentnet.agent"):
+            code = c.run()
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+        c.stop = True
+        th.join(20)
+    return codes, code, caplog.text
+
+
+@pytest.mark.parametrize("method,thread,trigger", [
+    ("observe", "obs callback", lambda z, k: z.put(k.obs(0), b"anything")),
+    ("offer", "msgs", lambda z, k: z.put(k.msg(1), wire.pack_msg(3, b"ab"))),
+    ("ctl", "ctl callback", lambda z, k: z.put(k.ctl, wire.pack_ctl("start", 1, game=0))),
+    ("timers", "main", lambda z, k: None),
+], ids=["obs", "pump", "ctl", "main"])
+def test_a_dying_thread_exits_the_process_loudly(tiny_model, team, monkeypatch, caplog, method, thread, trigger):
+    """Any unexpected exception on a container thread (zenoh's callbacks, the message pump, the main loop) logs
+    the thread and the exception and exits with CRASH_EXIT, rather than leaving a deaf agent up."""
+    from agentnet.container import CRASH_EXIT
+
+    codes, code, text = _die_in(tiny_model, team, monkeypatch, caplog, method, trigger)
+    assert codes == [CRASH_EXIT] and CRASH_EXIT != 0
+    assert f"agent 0: thread '{thread}' died: RuntimeError: injected into Agent.{method}; exiting with code 70" \
+        in text
+    assert "Traceback" in text  # where it died
+    if thread == "main":
+        assert code == CRASH_EXIT
+
+
+def test_pump_ends_quietly_only_when_its_subscriber_is_closed(tiny_model, team):
+    """The message pump's ZError is its normal end once its subscriber is being undeclared; any other time
+    the channel is gone under a subscriber in use, and the process exits."""
+    import zenoh
+
+    from agentnet.container import CRASH_EXIT, Container
+
+    class Closed:
+        def recv(self):
+            raise zenoh.ZError("channel closed")
+
+    c = Container([0], load_model(tiny_model), team)
+    codes: list[int] = []
+    c.exit = codes.append
+    closing = threading.Event()
+    closing.set()
+    c._pump(Closed(), closing)
+    assert codes == []
+    c._pump(Closed(), threading.Event())
+    assert codes == [CRASH_EXIT]
+
+
+CRASHING_AGENT = """
+import sys
+from agentnet.agent import Agent
+orig = Agent.{method}
+def boom(self, *a, **kw):
+    if self.last_tick >= 15:
+        raise RuntimeError("injected crash")
+    return orig(self, *a, **kw)
+Agent.{method} = boom
+from agentnet.cli import main
+sys.argv = ["agentnet", *sys.argv[1:]]
+main()
+"""
+
+
+@pytest.mark.usefixtures("no_leaks")
+@pytest.mark.parametrize("method,thread", [("offer", "msgs"), ("observe", "obs callback")])
+def test_launch_reports_an_agent_whose_thread_died(tiny_model, team, tmp_path, monkeypatch, method, thread):
+    """Agent 1's process (its own `agentnet run`) dies of an exception on a thread at tick ~15: the launch goes on
+    without it, its exit code in the report is CRASH_EXIT, its log names the thread, the others exit 0."""
+    from agentnet import launcher
+    from agentnet.container import CRASH_EXIT
+
+    popen = subprocess.Popen
+
+    def crashing(cmd, *a, **kw):  # only agent 1's process runs the crashing code
+        if cmd[1:4] == ["-m", "agentnet.cli", "run"] and cmd[cmd.index("--id") + 1] == "1":
+            cmd = [cmd[0], "-c", CRASHING_AGENT.format(method=method), *cmd[3:]]
+        return popen(cmd, *a, **kw)
+
+    monkeypatch.setattr(launcher.subprocess, "Popen", crashing)
+    rep = launch(scenario(tiny_model, team, n=3, games=2, seed=3, max_steps=80), logs=tmp_path / "logs")
+    assert rep["agent_exit_codes"] == {"0": 0, "1": CRASH_EXIT, "2": 0}
+    log_text = (tmp_path / "logs" / "agent-1.log").read_text()
+    assert f"agent 1: thread '{thread}' died: RuntimeError: injected crash; exiting with code {CRASH_EXIT}" in log_text
+    left = [e for e in rep["events"] if e.get("event") == "leave" and e["agent"] == 1]
+    assert left and left[0]["game"] == 0 and left[0]["step"] < 30, rep["events"]
+    assert rep["results"][0]["games"] == 2  # the others played on

@@ -19,7 +19,7 @@ from agentnet.model import load_model
 from agentnet.scenario import parse
 from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
 from sim.rollout import rollout
-from trainer.evaluate import team_policy
+from trainer.evaluate import evaluate, team_policy
 
 pytestmark = pytest.mark.usefixtures("no_leaks")
 
@@ -39,8 +39,12 @@ def test_lockstep_reproduces_trainer_eval_and_drop_is_measured(tiny_model, team)
     T = ref.traj["phi"].shape[0]
     assert clean["traj"]["phi"].shape == ref.traj["phi"].shape
     np.testing.assert_array_equal(clean["traj"]["phi"][:T], ref.traj["phi"])
-    assert [g["expert"] for g in clean["results"][0]["per_game"]] == \
-        rollout(n, seed, indices=range(games), policy="expert").captures.tolist()
+    # Both columns against `trainer eval --model DIR` on the same games (trainer.evaluate, its own rollouts of the
+    # expert and of the learned team): not the simulator's own expert call again.
+    (ev,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)
+    cols = [(g["index"], g["expert"], g["policy"]) for g in clean["results"][0]["per_game"]]
+    assert cols == [(g["index"], g["expert"], g["policy"]) for g in ev["per_game"]]
+    assert clean["results"][0]["expert_captures"] == pytest.approx(ev["expert_captures"])
     for r in (clean, lossy):
         assert r["width"] == 2 and r["bytes_per_msg"] <= 2 + 6
         assert r["msgs_sent"] > 0 and r["steps_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0

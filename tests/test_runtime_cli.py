@@ -1,0 +1,228 @@
+"""The runtime's commands end to end, each in seconds with the tiny model: realtime mode (every tick out on
+schedule, holds counted, max_age honoured), `agentnet monitor` on a live launch, `agentnet demo`, and
+`agentnet launch --json` against trainer eval's numbers on the same seeded games."""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from agentnet import wire
+from agentnet.launcher import launch
+from agentnet.model import load_model
+from agentnet.scenario import parse
+from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+from trainer.evaluate import evaluate, team_policy
+
+CLI = [sys.executable, "-m", "agentnet.cli"]
+pytestmark = pytest.mark.usefixtures("no_leaks")
+
+
+def scenario(model, team, **kw):
+    return parse({"model": str(model), "team": team, **kw}, f"{team}.toml")
+
+
+def toml(path, **kw):
+    """A scenario file: top-level values, then tables (dict values)."""
+    val = lambda v: json.dumps(v)  # noqa: E731 - strings, numbers and lists of them read the same in TOML
+    lines = [f"{k} = {val(v)}" for k, v in kw.items() if not isinstance(v, dict)]
+    for k, t in kw.items():
+        if isinstance(t, dict):
+            lines += [f"[{k}]", *(f"{a} = {val(b)}" for a, b in t.items())]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def trainer_eval(model, n: int, games: int, seed: int) -> dict:
+    """`trainer eval --model DIR` on clean links: the learned team's and the expert's captures per game."""
+    m = load_model(model)
+    (res,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)
+    return res
+
+
+def in_play(traj_alive: np.ndarray, steps: list[int]) -> dict[int, set[int]]:
+    """Global tick (ticks run on across games) -> the defenders in play at its observation."""
+    out, tick = {}, 0
+    for g, s in enumerate(steps):
+        for k in range(s):
+            out[tick] = set(np.flatnonzero(traj_alive[k, g]).tolist())
+            tick += 1
+    return out
+
+
+# Realtime ---------------------------------------------------------------------------------------------------
+
+def test_realtime_publishes_every_tick_on_schedule_and_counts_holds(tiny_model, team, tmp_path):
+    """Realtime at 50 Hz with 80 ms link latency and a 1 s comm deadline: each agent waits for teammates'
+    messages that come 4 ticks late, so the next observation overtakes it and its action is missing, tick after
+    tick. The simulator publishes every tick to every defender in play anyway, no faster than the rate, and
+    counts every missing action as a hold."""
+    rate, n = 50.0, 3
+    ep = free_tcp_endpoint()
+    seen: dict[int, set[int]] = defaultdict(set)
+    held = []
+
+    def watch(team_name, logs):  # the router is up; no agent is started yet, so no tick has gone out
+        z = open_session(ZenohOptions(connect=[ep], multicast=False))
+        k = wire.Keys(team_name)
+        sub = z.declare_subscriber(k.obs("*"), lambda s: seen[wire.unpack_obs(s.payload.to_bytes()).tick].add(
+            wire.parse_id(str(s.key_expr))))
+        held.append((sub, z))
+
+    try:
+        rep = launch(scenario(tiny_model, team, n=n, games=2, seed=6, mode="realtime", rate_hz=rate, max_steps=40,
+                              comm_deadline_ms=1000, link={"latency_ms": 80.0}), monitor=[ep], record=True,
+                     logs=tmp_path / "logs", on_start=watch)
+    finally:
+        for sub, z in held:
+            sub.undeclare()
+            z.close()
+    assert rep["mode"] == "realtime" and rep["rate_hz"] == rate
+    per = rep["results"][0]["per_game"]
+    steps = [g["steps"] for g in per]
+    assert rep["steps"] == sum(steps) and len(per) == 2
+    want = in_play(rep["traj"]["d_alive"], steps)
+    assert dict(seen) == want  # every tick, to every defender in play, once each game-tick
+    assert rep["steps_per_s"] <= rate * 1.05  # on schedule: never faster than the rate
+    ticks_in_play = defaultdict(int)
+    for ids in want.values():
+        for i in ids:
+            ticks_in_play[i] += 1
+    missing = {int(i): c for i, c in rep["missing_acts"].items()}
+    assert rep["drops"]["missing_act"] == sum(missing.values())
+    for i in range(n):  # held nearly every tick it was in play, never more
+        assert 0.8 * ticks_in_play[i] <= missing.get(i, 0) <= ticks_in_play[i], (i, missing, ticks_in_play)
+    assert rep["drops"].get("overtaken", 0) > 0
+    assert any(e.get("event") == "no_action" for e in rep["events"])
+    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
+
+
+def test_realtime_max_age(tiny_model, team, tmp_path):
+    """Realtime at 50 Hz, 50 ms link latency (a teammate's message arrives 2-3 ticks after its tick) and a 2 ms
+    comm deadline (agents act before it arrives): with max_age 0 no teammate's message is ever used (each is
+    stale on arrival), with max_age 1 they are too old, with max_age 8 most ticks use them."""
+    got = {}
+    for age in (0, 1, 8):
+        rep = launch(scenario(tiny_model, f"{team}-{age}", n=3, games=1, seed=2, mode="realtime", rate_hz=50.0,
+                              max_steps=40, comm_deadline_ms=2, max_age=age, link={"latency_ms": 50.0}),
+                     logs=tmp_path / f"logs-{age}")
+        assert rep["agent_exit_codes"] == {"0": 0, "1": 0, "2": 0}
+        got[age] = rep
+    offered = {a: r["link"]["offered"] for a, r in got.items()}
+    assert min(offered.values()) > 50
+    assert got[0]["msgs_delivered"] == 0 and got[0]["drops"].get("stale", 0) > 0.5 * offered[0]
+    assert got[1]["msgs_delivered"] <= 0.05 * offered[1] and got[1]["drops"].get("too_old", 0) > 0.5 * offered[1]
+    assert got[8]["msgs_delivered"] >= 0.6 * offered[8] and got[8]["drops"].get("too_old", 0) == 0
+
+
+# agentnet monitor ---------------------------------------------------------------------------------------------
+
+LINE = re.compile(r"^\s*[\d.]+ (\w+)(?:/(\d+))?\s+(.*)$")
+
+
+def test_monitor_sees_a_live_launch(tiny_model, team, tmp_path):
+    ep = free_tcp_endpoint()
+    mon, lines = [], []
+
+    def start_monitor(team_name, logs):  # the router listens on ep now
+        p = subprocess.Popen(CLI + ["monitor", "--team", team_name, "--connect", ep, "--no-multicast", "--duration",
+                                    "100"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        mon.append(p)
+        threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
+
+    try:
+        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=1), monitor=[ep], logs=tmp_path / "logs",
+                     on_start=start_monitor)
+        deadline = time.monotonic() + 30  # it prints behind the team: wait for the agents' leaves at the end
+        while sum(" leave" in ln for ln in list(lines)) < 3 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        mon[0].send_signal(signal.SIGINT)
+        mon[0].wait(30)
+        err = mon[0].stderr.read()
+        time.sleep(0.2)  # the reader thread takes the last lines
+        out = "".join(lines)
+    finally:
+        for p in mon:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert mon[0].returncode == 0, err
+    obs, kinds = defaultdict(set), defaultdict(int)
+    alive = set()
+    for ln in out.splitlines():
+        m = LINE.match(ln)
+        assert m, ln
+        kind, who, what = m.groups()
+        kinds[kind] += 1
+        assert "undecodable" not in what, ln
+        if kind == "obs":
+            obs[int(re.match(r"tick (\d+) game \d+ alive (True|False)", what).group(1))].add(int(who))
+        elif kind == "alive":
+            alive.add((int(who), what))
+    assert {"obs", "msg", "act", "ctl", "alive"} <= set(kinds), kinds
+    assert alive == {(i, e) for i in range(3) for e in ("join", "leave")}  # the team came up, and went at the end
+    # From the first tick it saw, every observation of the run, to the end.
+    first = min(obs)
+    assert sorted(obs) == list(range(first, rep["steps"])) and first < rep["steps"] // 2
+    assert kinds["msg"] > 0 and kinds["act"] >= kinds["obs"] // 2
+    assert "'type': 'start'" in out and "'type': 'shutdown'" in out
+
+
+# agentnet demo ----------------------------------------------------------------------------------------------
+
+def test_demo_with_a_tiny_model(tiny_model, tmp_path):
+    out = tmp_path / "demo"
+    r = subprocess.run(CLI + ["demo", "--model", str(tiny_model), "--out", str(out), "--games", "1"],
+                       capture_output=True, text=True, timeout=90)
+    assert r.returncode == 0, r.stderr
+    assert "team @ drop 0 " in r.stdout and "team @ drop 0.3" in r.stdout and f"picture: {out / 'demo.png'}" in r.stdout
+    rep = json.loads((out / "demo.json").read_text())
+    assert [run["sweep_point"] for run in rep["runs"]] == [{"drop": 0.0}, {"drop": 0.3}]
+    assert (out / "demo.png").stat().st_size > 1000
+    assert sorted(p.name for p in out.glob("traj-*.npz")) == ["traj-0.npz", "traj-1.npz"]
+    clean, lossy = (run["results"][0] for run in rep["runs"])
+    ref = trainer_eval(tiny_model, 7, 1, 0)  # the demo's 7 v 7, seed 0
+    assert [g["policy"] for g in clean["per_game"]] == [g["policy"] for g in ref["per_game"]]
+    assert [g["expert"] for g in clean["per_game"]] == [g["expert"] for g in ref["per_game"]]
+    assert clean["games"] == lossy["games"] == 1
+    assert 0.2 < rep["runs"][1]["link"]["measured_drop_rate"] < 0.4
+    assert all(c == 0 for c in rep["agent_exit_codes"].values())
+
+
+# agentnet launch --json -------------------------------------------------------------------------------------
+
+def test_launch_json_matches_trainer_eval(tiny_model, team, tmp_path):
+    n, games, seed = 3, 3, 7
+    sc = toml(tmp_path / "s.toml", model=str(tiny_model), team=team, n=n, games=games, seed=seed)
+    path = tmp_path / "out" / "report.json"
+    r = subprocess.run(CLI + ["launch", str(sc), "--json", str(path), "--logs", str(tmp_path / "logs")],
+                       capture_output=True, text=True, timeout=90)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(path.read_text())
+    for k in ("model", "fov", "width", "drop", "seed", "results", "steps_per_s", "p50_ms", "p99_ms", "msgs_sent",
+              "msgs_delivered", "bytes_per_msg", "malformed", "faults"):
+        assert k in rep, k
+    m = load_model(tiny_model)
+    assert (rep["model"], rep["fov"], rep["width"], rep["drop"], rep["seed"]) == (str(m.path), m.fov, 2, 0.0, seed)
+    (res,) = rep["results"]
+    for k in ("n", "games", "expert_captures", "policy_captures", "ratio", "per_game"):
+        assert k in res, k
+    ref = trainer_eval(tiny_model, n, games, seed)
+    assert (res["n"], res["games"]) == (n, games)
+    assert [g["index"] for g in res["per_game"]] == [g["index"] for g in ref["per_game"]] == list(range(games))
+    assert [g["policy"] for g in res["per_game"]] == [g["policy"] for g in ref["per_game"]]
+    assert [g["expert"] for g in res["per_game"]] == [g["expert"] for g in ref["per_game"]]
+    for k in ("expert_captures", "policy_captures", "ratio"):
+        assert res[k] == pytest.approx(ref[k]), k
+    assert rep["steps_per_s"] > 0 and rep["p99_ms"] >= rep["p50_ms"] > 0
+    assert rep["msgs_sent"] > 0 and rep["msgs_delivered"] > 0 and 0 < rep["bytes_per_msg"] <= 2 + 6
+    assert rep["malformed"] == 0 and rep["faults"] == []
+    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
+    assert f"team {team}: n={n}, {games} games, seed {seed}" in r.stdout
