@@ -1,4 +1,4 @@
-"""Batched psi/mu inputs for the K agents a container runs in one call (DESIGN.md section 5's export).
+"""Batched psi/mu inputs for the K agents a container runs in one call (docs/design.md, section 5's export).
 
 Agents see different numbers of intruders and hear different numbers of messages, so the batch is
 padded to the largest: padded intruder slots have intr_mask False, padded message slots msg_mask

@@ -1,4 +1,4 @@
-"""Plain-text summaries of results dicts (DESIGN.md section 7)."""
+"""Plain-text summaries of results dicts (docs/design.md, section 7)."""
 
 from __future__ import annotations
 

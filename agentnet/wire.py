@@ -1,4 +1,4 @@
-"""What travels on the wire (DESIGN.md section 6): key expressions and message formats.
+"""What travels on the wire (docs/design.md, section 6): key expressions and message formats.
 
 msgpack only, no heavy imports, so a monitor or a test can read the traffic with nothing else.
 All keys live under agentnet/<team>/:

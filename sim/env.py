@@ -1,4 +1,4 @@
-"""A PettingZoo ParallelEnv over the perimeter-defense game (DESIGN.md sections 2 and 4).
+"""A PettingZoo ParallelEnv over the perimeter-defense game (docs/design.md, sections 2 and 4).
 
 It plays exactly the games everything else plays: the initial state comes from
 sim.game.initial_states, the dynamics from sim.game.step, the observations from sim.observe.

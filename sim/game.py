@@ -1,4 +1,4 @@
-"""The perimeter-defense game, batched over B games (DESIGN.md section 2).
+"""The perimeter-defense game, batched over B games (docs/design.md, section 2).
 
 State of B games with N defender slots and M intruder slots:
     phi (B, N) defender angles, d_alive (B, N)
