@@ -10,10 +10,15 @@ import json
 import logging
 import os
 import sys
+from dataclasses import fields
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from agentnet.settings import Play
+
+PLAY = {f.name: f for f in fields(Play)}  # the simulator's settings, declared once
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="agentnet runtime: defender daemons, the simulator service, scenarios and the demo.")
@@ -143,23 +148,28 @@ def run(
     os._exit(code)
 
 
+def _play(name: str, flag: str | None = None):
+    """A simulator setting's option: its help text from its one declaration (agentnet.settings.Play)."""
+    return typer.Option(flag or "--" + name.replace("_", "-"), help=PLAY[name].metadata["help"])
+
+
 @app.command()
 def sim(
-    n: Annotated[int, typer.Option("--n", help="team size: n defenders vs n intruders")],
+    n: Annotated[int, _play("n")],
     team: Annotated[str, typer.Option("--team", help="team name")] = "default",
-    games: Annotated[int, typer.Option("--games", help="number of games")] = 1,
-    seed: Annotated[int, typer.Option("--seed", help="game seed (game i of size n under seed S)")] = 0,
-    first_index: Annotated[int, typer.Option("--first-index", help="index of the first game")] = 0,
+    games: Annotated[int, _play("games")] = PLAY["games"].default,
+    seed: Annotated[int, _play("seed")] = PLAY["seed"].default,
+    first_index: Annotated[int, _play("first_index")] = PLAY["first_index"].default,
     fov: Annotated[int, typer.Option("--fov", help="observation field of view: 360 or 180")] = 360,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="wait for every live agent (default)")] = True,
     rate: Annotated[float | None, typer.Option("--rate", help="realtime mode: step at HZ")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the results JSON here")] = None,
     traj: Annotated[Path | None, typer.Option("--traj", help="write the trajectory (.npz) here")] = None,
-    start_timeout: Annotated[float, typer.Option("--start-timeout", help="seconds to wait for the agents")] = 60.0,
-    comm_deadline_ms: Annotated[float, typer.Option("--comm-deadline-ms", help="agents' wait for messages")] = 500.0,
-    act_deadline_ms: Annotated[float, typer.Option("--act-deadline-ms", help="lockstep wait for actions")] = 2000.0,
-    max_age: Annotated[int, typer.Option("--max-age", help="realtime: oldest usable message, in ticks")] = 0,
-    max_steps: Annotated[int, typer.Option("--max-steps", help="a game's time limit in steps")] = 1000,
+    start_timeout: Annotated[float, _play("start_timeout_s", "--start-timeout")] = PLAY["start_timeout_s"].default,
+    comm_deadline_ms: Annotated[float, _play("comm_deadline_ms")] = PLAY["comm_deadline_ms"].default,
+    act_deadline_ms: Annotated[float, _play("act_deadline_ms")] = PLAY["act_deadline_ms"].default,
+    max_age: Annotated[int, _play("max_age")] = PLAY["max_age"].default,
+    max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
     drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
     jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
@@ -177,9 +187,9 @@ def sim(
     from agentnet.zconf import open_session
 
     cfg = SimConfig(team=team, n=n, games=games, seed=seed, fov=fov, first_index=first_index,
-                    mode="realtime" if rate else "lockstep", rate_hz=rate or 100.0, start_timeout_s=start_timeout,
-                    comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms, max_age=max_age,
-                    max_steps=max_steps, link=link.to_dict(), record=traj is not None)
+                    mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
+                    start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
+                    max_age=max_age, max_steps=max_steps, link=link.to_dict(), record=traj is not None)
     try:
         cfg.validate()
     except ValueError as e:

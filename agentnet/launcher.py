@@ -33,6 +33,7 @@ from pathlib import Path
 
 from agentnet.model import load_model
 from agentnet.scenario import Fault, Scenario, partition_rules
+from agentnet.settings import play_of
 from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session, wait_listening
 
 log = logging.getLogger("agentnet.launch")
@@ -268,11 +269,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                     procs.start(k)
             points = sc.points()
             for j, (fld, value, link) in enumerate(points):
-                deadlines = {k: getattr(sc, k) for k in ("comm_deadline_ms", "act_deadline_ms")
-                             if getattr(sc, k) is not None}
-                cfg = SimConfig(team=team, n=sc.n, games=sc.games, seed=sc.seed, fov=fov, first_index=sc.first_index,
-                                mode=sc.mode, rate_hz=sc.rate_hz, start_timeout_s=sc.start_timeout_s, **deadlines,
-                                max_age=sc.max_age, max_steps=sc.max_steps, link=link.to_dict(), links=sc.links,
+                cfg = SimConfig(**{**play_of(sc), "fov": fov}, team=team, link=link.to_dict(), links=sc.links,
                                 expect=sc.agents, record=record, shutdown=j == len(points) - 1,
                                 run_id=f"{team}-{j}")
                 def prog(d: int, g: int, j: int = j) -> None:  # after each game, before any shutdown

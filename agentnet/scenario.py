@@ -13,9 +13,9 @@ from pathlib import Path
 
 from agentnet import wire
 from agentnet.link import LinkSpec, check_rules
+from agentnet.settings import PLAY_FIELDS, Play, problems, types
 
 FAULT_KINDS = ("kill", "restart", "add", "partition", "heal", "link")
-MODES = ("lockstep", "realtime")
 LINK_FIELDS = tuple(LinkSpec().to_dict())
 
 
@@ -44,25 +44,16 @@ class Fault:
         return d
 
 
-@dataclass
-class Scenario:
+@dataclass(kw_only=True)
+class Scenario(Play):
+    """A launch: the simulator's settings (Play: the top-level fields of agentnet.settings), the model and the
+    agent processes, links, faults and an optional sweep."""
+
     name: str
     model: Path
-    n: int
-    games: int = 1
-    seed: int = 0
-    first_index: int = 0
-    fov: int | None = None  # default: the model's
     team: str | None = None  # default: <name>-<pid>, unique per launch
     agents: list[int] = field(default_factory=list)  # started at launch (default 0..n-1)
     processes: list[list[int]] = field(default_factory=list)  # the agent ids each process hosts, every id once
-    mode: str = "lockstep"
-    rate_hz: float = 100.0
-    comm_deadline_ms: float | None = None  # None: the simulator's default
-    act_deadline_ms: float | None = None
-    max_age: int = 0
-    start_timeout_s: float = 60.0
-    max_steps: int = 1000  # a game's time limit, in steps of dt = 0.01
     link: LinkSpec = field(default_factory=LinkSpec)
     links: list[dict] = field(default_factory=list)
     faults: list[Fault] = field(default_factory=list)
@@ -78,20 +69,15 @@ class Scenario:
         return [(self.sweep_field, v, replace(self.link, **{self.sweep_field: v})) for v in self.sweep_values]
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "source": self.source, "model": str(self.model), "n": self.n, "games": self.games,
-                "seed": self.seed, "first_index": self.first_index, "fov": self.fov, "agents": self.agents,
-                "processes": self.processes,
-                "mode": self.mode, "rate_hz": self.rate_hz, "comm_deadline_ms": self.comm_deadline_ms,
-                "act_deadline_ms": self.act_deadline_ms, "max_age": self.max_age, "max_steps": self.max_steps,
+        return {"name": self.name, "source": self.source, "model": str(self.model),
+                **{k: getattr(self, k) for k in PLAY_FIELDS}, "agents": self.agents, "processes": self.processes,
                 "link": self.link.to_dict(), "links": self.links, "faults": [f.to_dict() for f in self.faults],
                 "sweep": {self.sweep_field: self.sweep_values} if self.sweep_field else None}
 
 
-TOP = {"name": str, "description": str, "model": str, "n": int, "games": int, "seed": int, "first_index": int,
-       "fov": int, "team": str, "agents": (int, list), "agents_per_process": int, "processes": list, "mode": str,
-       "rate_hz": (int, float),
-       "comm_deadline_ms": (int, float), "act_deadline_ms": (int, float), "max_age": int,
-       "start_timeout_s": (int, float), "max_steps": int, "link": dict, "links": list, "faults": list, "sweep": dict}
+# The top-level fields: the simulator's settings (agentnet.settings.Play), then the launch's own.
+TOP = {"name": str, "description": str, "model": str, **types(), "team": str, "agents": (int, list),
+       "agents_per_process": int, "processes": list, "link": dict, "links": list, "faults": list, "sweep": dict}
 FAULT_KEYS = {"kind": str, "game": int, "step": int, "agent": int, "process": int, "groups": list, "link": dict,
               "wait": bool}
 PROCESS_FAULTS = ("kill", "restart", "add")
@@ -138,19 +124,10 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
         for k in ("model", "n"):
             if k not in data:
                 err(f"missing field {k!r}")
+        bad = problems(data)
+        if bad:
+            err("; ".join(bad))
         n = data["n"]
-        if not 1 <= n <= wire.MAX_AGENTS:
-            err(f"n must be in 1..{wire.MAX_AGENTS}, got {n}")
-        for k, lo in (("games", 1), ("seed", 0), ("first_index", 0), ("max_age", 0), ("max_steps", 1)):
-            if k in data and data[k] < lo:
-                err(f"{k} must be >= {lo}, got {data[k]}")
-        for k in ("rate_hz", "comm_deadline_ms", "act_deadline_ms", "start_timeout_s"):
-            if k in data and not data[k] > 0:
-                err(f"{k} must be > 0, got {data[k]}")
-        if "fov" in data and data["fov"] not in (360, 180):
-            err(f"fov must be 360 or 180, got {data['fov']}")
-        if data.get("mode", "lockstep") not in MODES:
-            err(f"mode must be lockstep or realtime, got {data['mode']!r}")
         if "team" in data:
             try:
                 wire.check_team(data["team"])
@@ -199,14 +176,10 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
     except (TypeError, ValueError) as e:  # anything not caught above still names the file
         err(str(e))
     return Scenario(
-        name=data.get("name", Path(where).stem), model=_resolve_model(data["model"], base), n=n, games=games,
-        seed=data.get("seed", 0), first_index=data.get("first_index", 0), fov=data.get("fov"),
-        team=data.get("team"), agents=agents, processes=processes, mode=data.get("mode", "lockstep"),
-        rate_hz=float(data.get("rate_hz", 100.0)), comm_deadline_ms=data.get("comm_deadline_ms"),
-        act_deadline_ms=data.get("act_deadline_ms"), max_age=data.get("max_age", 0),
-        start_timeout_s=float(data.get("start_timeout_s", 60.0)), max_steps=data.get("max_steps", 1000), link=link,
-        links=links, faults=faults,
-        sweep_field=sweep_field, sweep_values=sweep_values, description=data.get("description", ""),
+        **{k: data[k] for k in PLAY_FIELDS if k in data}, name=data.get("name", Path(where).stem),
+        model=_resolve_model(data["model"], base), team=data.get("team"), agents=agents, processes=processes,
+        link=link, links=links, faults=faults, sweep_field=sweep_field, sweep_values=sweep_values,
+        description=data.get("description", ""),
     )
 
 

@@ -27,55 +27,39 @@ import numpy as np
 import zenoh
 
 from agentnet import wire
-from sim.game import DT, MAX_TIME, initial_states, step
+from agentnet.settings import Play, play_of, problems
+from sim.game import DT, initial_states, step
 from sim.observe import check_fov, observe
 from sim.rollout import rollout
 
 log = logging.getLogger("agentnet.sim")
 BLOCK = zenoh.CongestionControl.BLOCK  # observations, actions and ctl are never dropped under load
 
-MODES = ("lockstep", "realtime")
 STATE_EVERY_S = 0.5  # while waiting for agents, the ctl snapshot is re-sent this often
 
 
-@dataclass
-class SimConfig:
+@dataclass(kw_only=True)
+class SimConfig(Play):
+    """A simulator run: what it plays and how (Play, declared once in agentnet.settings), for which team,
+    through which links."""
+
     team: str
-    n: int
-    games: int = 1
-    seed: int = 0
-    fov: int = 360
-    first_index: int = 0
-    mode: str = "lockstep"
-    rate_hz: float = 100.0  # realtime
-    start_timeout_s: float = 60.0
-    # Lockstep deadlines are generous: they only bite when a message or an action is really lost
-    # (emulated losses end the wait at once), and a short one turns scheduling hiccups of a loaded
-    # machine into misses that break reproducibility.
-    comm_deadline_ms: float = 500.0  # sent to agents: how long they wait for teammates' messages
-    act_deadline_ms: float = 2000.0  # lockstep: how long to wait for actions
-    max_age: int = 0  # sent to agents: realtime freshness (ticks)
+    fov: int | None = 360  # a service has no model to take it from
     link: dict = field(default_factory=dict)  # default link settings for the agents, LinkSpec fields
     links: list = field(default_factory=list)  # per-link rules
     link_seed: int | None = None  # default: seed
     expect: list[int] | None = None  # agents to wait for before the first game (default 0..n-1)
-    max_steps: int = int(round(MAX_TIME / DT))  # the time limit of a game, in steps
     record: bool = False  # keep the trajectory (phi, d_alive, p, i_alive) for plots
     shutdown: bool = True  # tell the agents to exit at the end
     run_id: str | None = None
 
     def validate(self) -> SimConfig:
         check_fov(self.fov)
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be lockstep or realtime, got {self.mode!r}")
-        if not 1 <= self.n <= wire.MAX_AGENTS:
-            raise ValueError(f"n must be in 1..{wire.MAX_AGENTS}, got {self.n}")
-        if self.games < 1 or self.seed < 0 or self.first_index < 0:
-            raise ValueError("games must be >= 1, seed and first_index >= 0")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-        if not self.rate_hz > 0 or not self.start_timeout_s > 0 or not self.act_deadline_ms > 0:
-            raise ValueError("rate_hz, start_timeout_s and act_deadline_ms must be > 0")
+        bad = problems(play_of(self))
+        if self.n is None:
+            bad.insert(0, "n is missing")
+        if bad:
+            raise ValueError("; ".join(bad))
         if any(not 0 <= i < self.n for i in self.expect or []):
             raise ValueError(f"expect holds ids outside 0..{self.n - 1}")
         return self
