@@ -118,7 +118,7 @@ STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, 15,001 steps (`fov360-
                                     "steps (the same recipe stopped short), clean links"),
          ("sizes_fov360-w1", "the same for 6,800 steps (`fov360-w1`), clean links"),
          ("dropcheck_fov360-w1_0.3", "the same scan model at 30 % message drop"),
-         ("dropcheck_cd0.3_0.3", "+ comm-dropout 0.3 in training, at 30 % drop"),
+         ("dropcheck_cd0.3_0.3", "+ comm-dropout 0.3 in training, at 30 % drop (earlier loss draws)"),
          ("dropcheck_fov360-w1-drop30_0.3", "comm-dropout 0.5 in training instead (`fov360-w1-drop30`), at 30 % drop")]
 
 
@@ -308,8 +308,10 @@ def shipped() -> list[str]:
 RUNS = [("run_halves-360_nodagger", "360°, w = 1, one-layer `halves` core, no DAgger, 2,500 steps"),
         ("run_bigru2-360_nodagger", "360°, w = 1, shipped core (2-layer `bigru`), no DAgger, 2,500 steps"),
         ("run_conv5-360_nodagger", "360°, w = 1, `conv` core (5 neighbour layers), no DAgger, 2,500 steps"),
-        ("run_bigru2s2-fov360-w1", "`fov360-w1`'s recipe with `--scan-stride 2` (38 CPU minutes, not 54)"),
-        ("run_bigru2s2-fov180-w2", "`fov180-w2`'s recipe with `--scan-stride 2` (30 CPU minutes, not 42)")]
+        ("run_bigru2s2-fov360-w1",
+         "`fov360-w1`'s recipe with `--scan-stride 2`, since removed (38 CPU minutes, not 54)"),
+        ("run_bigru2s2-fov180-w2",
+         "`fov180-w2`'s recipe with `--scan-stride 2`, since removed (30 CPU minutes, not 42)")]
 
 
 def probes() -> list[str]:
