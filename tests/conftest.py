@@ -34,6 +34,17 @@ def _temp_in_tmp_path(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
 
 
+@pytest.fixture(autouse=True)
+def _seeded():
+    """Every test starts from the same global random state (a fresh network's weights, any unseeded draw),
+    whatever ran before it."""
+    import numpy as np
+    import torch
+
+    torch.manual_seed(0)
+    np.random.seed(0)
+
+
 @pytest.fixture
 def team() -> str:
     """A team name no other test (or engineer) on this machine uses."""
