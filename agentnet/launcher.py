@@ -239,6 +239,8 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                   *[a for e in list(zopts.listen) + list(monitor or []) for a in ("--listen", e)],
                   *[a for e in zopts.connect for a in ("--connect", e)],
                   *(["--zenoh-config", conf["router"]] if conf["router"] else [])]
+    # For this launch only: a caller's later processes (a test's, a script's) must get zenoh's own default.
+    runtime_was = os.environ.get("ZENOH_RUNTIME")
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # this process's zenoh, if not started yet, and children
     procs = AgentProcs(sc.model, team, client, logs, log_level, sc.processes, agent_conf)
     faults = _Faults(sc, procs)
@@ -285,6 +287,8 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         finished = True
     finally:
         codes = procs.close(own_exit=5.0 if finished else 0.0)
+        if runtime_was is None:
+            os.environ.pop("ZENOH_RUNTIME", None)
         if main:
             for s, h in old.items():
                 signal.signal(s, h)

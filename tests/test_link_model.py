@@ -3,6 +3,7 @@ ones, and a lockstep run through real agent processes plays exactly the games `t
 same link settings."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -71,7 +72,9 @@ def test_lockstep_with_bursty_drop_plays_trainer_evals_games(tiny_model, team, t
     link = {"loss": "gilbert", "burst": 3.0}
     sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link,
                 "sweep": {"drop": [0.0, 0.3]}}, f"{team}.toml")
+    runtime = os.environ.get("ZENOH_RUNTIME")
     plain, run = launch(sc, record=True)["runs"]
+    assert os.environ.get("ZENOH_RUNTIME") == runtime  # a launch leaves the caller's environment as it was
     assert run["link"]["dropped"] > 0.2 * run["link"]["offered"]  # the links really lost messages
 
     out = tmp_path / "eval.json"
