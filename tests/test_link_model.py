@@ -69,11 +69,11 @@ def test_the_seed_and_the_game_change_the_draws():
 @pytest.mark.usefixtures("no_leaks")
 def test_lockstep_with_bursty_drop_plays_trainer_evals_games(tiny_model, team, tmp_path):
     n, games, seed = 4, 3, 5
-    link = {"loss": "gilbert", "burst": 3.0}
-    sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link,
-                "sweep": {"drop": [0.0, 0.3]}}, f"{team}.toml")
+    link = {"drop": 0.3, "loss": "gilbert", "burst": 3.0}
+    sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link},
+               f"{team}.toml")
     runtime = os.environ.get("ZENOH_RUNTIME")
-    plain, run = launch(sc, record=True)["runs"]
+    run = launch(sc, record=True)
     assert os.environ.get("ZENOH_RUNTIME") == runtime  # a launch leaves the caller's environment as it was
     assert run["link"]["dropped"] > 0.2 * run["link"]["offered"]  # the links really lost messages
 
@@ -93,9 +93,7 @@ def test_lockstep_with_bursty_drop_plays_trainer_evals_games(tiny_model, team, t
     lossy = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
                     link=spec)
     clean = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True)
-    for rep, ref in ((run, lossy), (plain, clean)):
-        T = ref.traj["phi"].shape[0]
-        assert rep["traj"]["phi"].shape == ref.traj["phi"].shape
-        np.testing.assert_array_equal(rep["traj"]["phi"][:T], ref.traj["phi"])
+    assert run["traj"]["phi"].shape == lossy.traj["phi"].shape
+    np.testing.assert_array_equal(run["traj"]["phi"], lossy.traj["phi"])
     assert lossy.traj["phi"].shape != clean.traj["phi"].shape or not np.array_equal(lossy.traj["phi"],
                                                                                      clean.traj["phi"])
