@@ -144,9 +144,11 @@ class Inbound:
     def late(self, tick: int, deadline: float) -> list[int]:
         """Lockstep: the senders of the delayed copies of `tick` due after `deadline` (one per copy), taken
         off the queue: they will be late."""
-        late = [item for item in self.pending if item[3] == tick and item[0] > deadline]
+        late, keep = [], []
+        for item in self.pending:
+            (late if item[3] == tick and item[0] > deadline else keep).append(item)
         if late:
-            self.pending = [item for item in self.pending if not (item[3] == tick and item[0] > deadline)]
+            self.pending = keep
             heapq.heapify(self.pending)
         return [item[2] for item in late]
 

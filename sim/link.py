@@ -64,10 +64,6 @@ class LinkSpec:
         return self
 
     @property
-    def lossless(self) -> bool:
-        return not self.drop
-
-    @property
     def instant(self) -> bool:
         """One copy, no delay: the fate of a delivered message needs no further draws."""
         return not (self.latency_ms or self.jitter_ms or self.reorder or self.duplicate)
@@ -173,8 +169,6 @@ class Link:
     receiver that misses messages still draws the same fates for the rest.
     """
 
-    CATCH_UP = 100_000  # a chain further behind than this restarts from its long-run state
-
     def __init__(self, spec: LinkSpec, seed: int, sender: int, receiver: int):
         self.spec = spec
         self.seed, self.sender, self.receiver = seed & _M64, sender, receiver
@@ -197,12 +191,7 @@ class Link:
         if step < self.at:  # an old step (a late message): its state, from the start of the game
             self.at = -1
         go_bad, stay_bad = _chain(s)
-        first = self.at + 1
-        if step - first > self.CATCH_UP:
-            first = step - self.CATCH_UP
-            self.bad = uniform(key, first, START) < s.drop
-            first += 1
-        for t in range(first, step + 1):
+        for t in range(self.at + 1, step + 1):
             self.bad = (uniform(key, 0, START) < s.drop if t == 0
                         else uniform(key, t, LOSS) < (stay_bad if self.bad else go_bad))
         self.at = step

@@ -52,11 +52,11 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     if record:
         traj = {k: [getattr(state, k).copy()] for k in ("phi", "d_alive", "p", "i_alive")}
     live = np.flatnonzero(~state.done)
-    links = None
-    if link is not None and not isinstance(policy, str):
+    links = None  # a link that loses nothing needs no masks: every message arrives
+    if link is not None and link.drop and not isinstance(policy, str):
         games = np.arange(G) if indices is None else np.asarray(indices)
         links = TeamLinks(link, link_seed, games, state.phi.shape[1])
-    for k in range(int(round(max_time / dt))):
+    for t in range(int(round(max_time / dt))):
         if live.size == 0:
             break
         s = state.take(live)
@@ -65,7 +65,7 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
         else:
             obs = observe(s.phi, s.d_alive, s.p, s.i_alive, fov)
             if links is not None:
-                obs.heard = links.heard(k, live)
+                obs.heard = links.heard(t, live)
             act = np.asarray(policy(obs))
         step(s, act, dt, eps)
         for k in ("phi", "d_alive", "p", "i_alive", "captures", "breaches"):

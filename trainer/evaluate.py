@@ -51,10 +51,10 @@ def team_policy(psi: Callable, mu: Callable) -> Callable:
         msg = psi(own, intr, seen)  # (K, w) uint8
         w = msg.shape[-1]
         team = msg.reshape(B, 1, N, w).expand(B, N, N, w).reshape(K, N, w)
-        heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N))  # (B, recv, send)
+        heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N)).copy()  # (B, recv, send)
         if obs.heard is not None:
-            heard = heard & obs.heard
-        act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(np.ascontiguousarray(heard)).reshape(K, N))
+            heard &= obs.heard
+        act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(heard).reshape(K, N))
         return np.where(obs.agent_mask, act.numpy().reshape(B, N), 0)
 
     return policy
