@@ -35,6 +35,11 @@ class Model:
     def fov(self) -> int:
         return int(self.manifest["fov"])
 
+    @property
+    def relay(self) -> bool:
+        """psi also takes the messages heard the step before (a manifest without the field: it does not)."""
+        return bool(self.manifest.get("relay", False))
+
 
 def load_model(path: str | Path, width: int | None = None) -> Model:
     """Load and validate `path`. `width`, if given, must match the manifest."""
@@ -65,6 +70,8 @@ def load_model(path: str | Path, width: int | None = None) -> Model:
         raise ModelError(f"{path / 'manifest.json'}: only 8-bit messages are supported, got {manifest['bits']!r}")
     if manifest["fov"] not in (360, 180):
         raise ModelError(f"{path / 'manifest.json'}: fov must be 360 or 180, got {manifest['fov']!r}")
+    if not isinstance(manifest.get("relay", False), bool):
+        raise ModelError(f"{path / 'manifest.json'}: relay must be true or false, got {manifest['relay']!r}")
     if width is not None and width != w:
         raise ModelError(f"width mismatch: {path} was trained with width {w}, but {width} was requested")
     mods = {}
@@ -79,7 +86,10 @@ def load_model(path: str | Path, width: int | None = None) -> Model:
     seen = torch.tensor([[True]])
     try:
         with torch.no_grad():
-            msg = mods["psi"](own, intr, seen)
+            if manifest.get("relay", False):
+                msg = mods["psi"](own, intr, seen, torch.zeros(1, 1, w, dtype=torch.uint8), torch.tensor([[True]]))
+            else:
+                msg = mods["psi"](own, intr, seen)
             if msg.dtype != torch.uint8 or tuple(msg.shape) != (1, w):
                 raise ModelError(f"{path / 'psi.pt'} returned {msg.dtype} {tuple(msg.shape)}, "
                                  f"expected uint8 (1, {w}) as the manifest says")

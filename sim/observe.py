@@ -25,6 +25,11 @@ class Observation:
     # (B, N_recv, N_send) bool: which teammates' messages of this step the links deliver (sim.link),
     # own always; None: every message arrives. Senders not in play send nothing, whatever it says.
     heard: np.ndarray | None = None
+    # Set by sim.rollout.play for policies that remember (relays): the step, which of the play's games
+    # these rows are (B,), and a scratch dict that lives as long as the play.
+    step: int = 0
+    rows: np.ndarray | None = None
+    memory: dict | None = None
 
 
 def check_fov(fov: int) -> int:

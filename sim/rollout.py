@@ -12,6 +12,7 @@ from sim.game import DT, MAX_TIME, State, initial_states, step
 from sim.link import LinkSpec, TeamLinks
 from sim.observe import Observation, check_fov, observe
 from sim.oneonone import EPS
+from sim.radio import RadioSpec, TeamRadio
 
 Policy = Callable[[Observation], np.ndarray]  # team observations -> actions (B, N)
 HOLD_TOL = 0.005
@@ -34,11 +35,13 @@ def expert_policy(s: State, eps: float = EPS) -> np.ndarray:
 
 def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
          max_time: float = MAX_TIME, record: bool = False, eps: float = EPS,
-         link: LinkSpec | None = None, link_seed: int = 0, indices=None) -> Result:
+         link: LinkSpec | None = None, link_seed: int = 0, indices=None, radio: RadioSpec | None = None,
+         width: int = 1) -> Result:
     """Play the games in `state` to the end. `policy` is "expert" (full state) or a
     team-level callable on observations. Finished games leave the batch, so cost follows
-    the games still running. With `link`, each step's observations say which messages arrive
-    (Observation.heard, drawn by sim.link for game `indices[g]` under `link_seed`)."""
+    the games still running. With `link` and/or `radio`, each step's observations say which messages
+    arrive (Observation.heard: sim.link's and sim.radio's draws for game `indices[g]` under `link_seed`;
+    `width`, the message's bytes, sizes the radio's frame)."""
     check_fov(fov)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0, got {dt}")
@@ -56,6 +59,11 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     if link is not None and link.drop and not isinstance(policy, str):
         games = np.arange(G) if indices is None else np.asarray(indices)
         links = TeamLinks(link, link_seed, games, state.phi.shape[1])
+    radios = None
+    if radio is not None and not isinstance(policy, str):
+        games = np.arange(G) if indices is None else np.asarray(indices)
+        radios = TeamRadio(radio, link_seed, games, state.phi.shape[1], width)
+    memory: dict = {}
     for t in range(int(round(max_time / dt))):
         if live.size == 0:
             break
@@ -66,6 +74,10 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
             obs = observe(s.phi, s.d_alive, s.p, s.i_alive, fov)
             if links is not None:
                 obs.heard = links.heard(t, live)
+            if radios is not None:  # the radio and the link must both let a message through
+                r = radios.heard(t, s.phi, live)
+                obs.heard = r if obs.heard is None else obs.heard & r
+            obs.step, obs.rows, obs.memory = t, live, memory
             act = np.asarray(policy(obs))
         step(s, act, dt, eps)
         for k in ("phi", "d_alive", "p", "i_alive", "captures", "breaches"):
@@ -83,12 +95,14 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
 def rollout(n: int, seed: int, games: int | None = None, indices=None,
             policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
             max_time: float = MAX_TIME, record: bool = False, eps: float = EPS,
-            link: LinkSpec | None = None, link_seed: int | None = None) -> Result:
-    """Play seeded n vs n games (indices 0..games-1, or `indices`) to the end; with `link`, messages
-    go through sim.link's links, seeded by `link_seed` (default: the game seed, as the runtime does)."""
+            link: LinkSpec | None = None, link_seed: int | None = None, radio: RadioSpec | None = None,
+            width: int = 1) -> Result:
+    """Play seeded n vs n games (indices 0..games-1, or `indices`) to the end; with `link` and `radio`,
+    messages go through sim.link's links and sim.radio's radio, seeded by `link_seed` (default: the game
+    seed, as the runtime does)."""
     if indices is None:
         if games is None or games < 0:
             raise ValueError("give games >= 0 or indices")
         indices = np.arange(games)
     return play(initial_states(n, seed, indices), policy, fov, dt, max_time, record, eps, link,
-                seed if link_seed is None else link_seed, indices)
+                seed if link_seed is None else link_seed, indices, radio, width)

@@ -72,7 +72,8 @@ app.command("train", help=TRAIN_HELP)(TrainCommand())
 
 @app.command("eval")
 def eval_(
-    model: str = typer.Option(..., help="A model folder, or expert | greedy | engineered."),
+    model: str = typer.Option(..., help="A model folder, or expert | greedy | engineered | flood (engineered, "
+                              "relaying every angle it knows, one hop per step)."),
     fov: int = typer.Option(None, help="Field of view (defaults to the model's; 360 for baselines)."),
     sizes: str = typer.Option("1-15", help="Team sizes n (n vs n): a range 1-15 or a list 3,6,9."),
     games: int = typer.Option(200, help="Games per size."),
@@ -80,6 +81,9 @@ def eval_(
     drop: float = typer.Option(0.0, help="Probability that a teammate's message is lost, per receiver."),
     loss: str = typer.Option("independent", help="Loss model: independent, or gilbert (bursts of losses)."),
     burst: float = typer.Option(1.0, help="gilbert: mean length of a loss burst, in messages."),
+    radio: str = typer.Option("", help="A radio between teammates (sim.radio): disc:R (delivered within chord "
+                              "distance R, e.g. disc:0.7), disc:LO-HI (a range per game), or "
+                              "pathloss[:name=value,...]. Empty: every teammate in range."),
     json_path: Path = typer.Option(None, "--json", help="Write the results JSON here."),
     plot: Path = typer.Option(None, help="Write a captures-vs-size plot here."),
     threads: int = typer.Option(1, help="Torch threads. The calls are small: one thread is fastest, and "
@@ -97,6 +101,7 @@ def eval_(
     from rich.table import Table
 
     from sim.link import LinkSpec
+    from sim.radio import parse as radio_parse
     from trainer.evaluate import BASELINES, baseline_policy, evaluate, parse_sizes, team_policy
 
     try:
@@ -104,27 +109,32 @@ def eval_(
         if games < 1:
             raise ValueError(f"--games must be >= 1, got {games}")
         link = LinkSpec(drop=drop, loss=loss, burst=burst).validate("--link")
+        radio_spec = radio_parse(radio) if radio else None
         if fov is not None and fov not in (360, 180):
             raise ValueError(f"--fov must be 360 or 180, got {fov}")
         if model in BASELINES:
             width, comm = None, None
             f = fov or 360
             policy = baseline_policy(model)
+            w = 1
         else:
             from agentnet.model import load_model
 
             m = load_model(model)
             f = fov or m.fov
             width, comm = m.width, m.manifest.get("comm_dropout")
-            policy = team_policy(m.psi, m.mu)
+            w = max(m.width, 1)
+            policy = team_policy(m.psi, m.mu, m.relay, w)
     except ValueError as e:
         _fail(str(e))
     rows = []
     for n in track(sz, description=f"eval {model}"):
-        rows += evaluate(policy, f, [n], games, seed, link=link)
+        rows += evaluate(policy, f, [n], games, seed, link=link, radio=radio_spec, width=w)
     res = {"model": model, "fov": f, "width": width, "comm_dropout": comm, "drop": drop, "seed": seed,
-           "link": link.to_dict(), "results": rows}
-    t = Table("n", "expert", "policy", "ratio", title=f"{model} (fov {f}, drop {drop}, seed {seed}, {games} games)")
+           "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None, "results": rows}
+    where = f", radio {radio_spec.label()}" if radio_spec else ""
+    t = Table("n", "expert", "policy", "ratio",
+              title=f"{model} (fov {f}, drop {drop}{where}, seed {seed}, {games} games)")
     for r in rows:
         t.add_row(str(r["n"]), f"{r['expert_captures']:.2f}", f"{r['policy_captures']:.2f}", f"{r['ratio']:.3f}")
     Console().print(t)

@@ -14,12 +14,13 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from sim.baselines import engineered, greedy
+from sim.baselines import engineered, flood, greedy
 from sim.link import LinkSpec
 from sim.observe import Observation
+from sim.radio import RadioSpec
 from sim.rollout import rollout
 
-BASELINES = ("expert", "greedy", "engineered")
+BASELINES = ("expert", "greedy", "engineered", "flood")
 
 
 def parse_sizes(text: str) -> list[int]:
@@ -37,9 +38,10 @@ def parse_sizes(text: str) -> list[int]:
     return sorted(set(sizes))
 
 
-def team_policy(psi: Callable, mu: Callable) -> Callable:
+def team_policy(psi: Callable, mu: Callable, relay: bool = False, width: int = 1) -> Callable:
     """Team-level callable over Observation running psi/mu per agent, batched; an agent hears the
-    messages obs.heard says arrived (every teammate's when it is None)."""
+    messages obs.heard says arrived (every teammate's when it is None). A relay's psi also reads what
+    the agent heard the step before (kept in obs.memory; nothing at a game's first step)."""
 
     @torch.no_grad()
     def policy(obs: Observation) -> np.ndarray:
@@ -48,12 +50,26 @@ def team_policy(psi: Callable, mu: Callable) -> Callable:
         own = torch.from_numpy(obs.own.astype(np.float32)).reshape(K, 2)
         intr = torch.from_numpy(np.ascontiguousarray(obs.intr, dtype=np.float32)).reshape(K, M, 2)
         seen = torch.from_numpy(obs.intr_mask).reshape(K, M)
-        msg = psi(own, intr, seen)  # (K, w) uint8
-        w = msg.shape[-1]
-        team = msg.reshape(B, 1, N, w).expand(B, N, N, w).reshape(K, N, w)
         heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N)).copy()  # (B, recv, send)
         if obs.heard is not None:
             heard &= obs.heard
+        if relay:
+            mem = obs.memory if obs.memory is not None else {}
+            rows = np.arange(B) if obs.rows is None else obs.rows
+            if obs.step == 0 or "relay_said" not in mem:  # a game's first step: nothing heard before
+                G = int(rows.max()) + 1
+                mem["relay_said"] = torch.zeros(G, N, width, dtype=torch.uint8)
+                mem["relay_heard"] = np.zeros((G, N, N), bool)
+            idx = torch.from_numpy(rows)
+            before = mem["relay_said"][idx].reshape(B, 1, N, width).expand(B, N, N, width).reshape(K, N, width)
+            msg = psi(own, intr, seen, before.contiguous(),
+                      torch.from_numpy(mem["relay_heard"][rows]).reshape(K, N))  # (K, w) uint8
+            mem["relay_said"][idx] = msg.reshape(B, N, width)
+            mem["relay_heard"][rows] = heard  # what mu reads now is what psi reads at the next step
+        else:
+            msg = psi(own, intr, seen)  # (K, w) uint8
+        w = msg.shape[-1]
+        team = msg.reshape(B, 1, N, w).expand(B, N, N, w).reshape(K, N, w)
         act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(heard).reshape(K, N))
         return np.where(obs.agent_mask, act.numpy().reshape(B, N), 0)
 
@@ -67,17 +83,20 @@ def baseline_policy(name: str):
         return greedy
     if name == "engineered":
         return engineered
+    if name == "flood":
+        return flood
     raise ValueError(f"unknown policy {name!r}; use a model folder or one of {', '.join(BASELINES)}")
 
 
 def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None,
-             link: LinkSpec | None = None) -> list[dict]:
+             link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1) -> list[dict]:
     """Per size: the policy's and the expert's captures on the same games; the policy's messages go
-    through `link` (sim.link, seeded by `seed`), the expert's need none."""
+    through `link` and `radio` (sim.link, sim.radio, seeded by `seed`; the radio's frames hold `width`
+    bytes), the expert's need none."""
     out = []
     for n in sizes:
         idx = np.arange(games)
-        pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link).captures
+        pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width).captures
         exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
         e, p = float(exp.mean()), float(pol.mean())
         out.append({

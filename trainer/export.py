@@ -1,6 +1,8 @@
 """Shatter the team network into per-agent TorchScript `psi.pt` and `mu.pt` (docs/design.md section 5).
 
     psi.forward(own f32 (K,2), intr f32 (K,M,2), intr_mask bool (K,M)) -> uint8 (K,w)
+    relay:  psi.forward(own, intr, intr_mask, msgs uint8 (K,J,w), msg_mask bool (K,J)) -> uint8 (K,w)
+            msgs: what the agent heard the step before, its own included (none at a game's first step)
     mu.forward(own, intr, intr_mask, msgs uint8 (K,J,w), msg_mask bool (K,J)) -> int64 (K,)
 `msgs` holds every message the agent received this step, its own included. Both run the team network's
 own code (TeamNet.psi, TeamNet.mu) on its own modules; mu steps the scan's GRU by hand for a few agents
@@ -100,9 +102,28 @@ class Psi(nn.Module):
     def __init__(self, net: TeamNet):
         super().__init__()
         self.net = part(net, drop=("scan", "sigma", "nu"))
+        self.width = max(net.width, 1)
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor) -> torch.Tensor:
-        return self.net.psi(own, intr, intr_mask)
+        none = own.new_zeros(own.shape[0], 0, self.width)  # a non-relay psi reads no messages
+        return self.net.psi(own, intr, intr_mask, none, torch.zeros(own.shape[0], 0, dtype=torch.bool))
+
+
+class RelayPsi(nn.Module):
+    """A relay's psi: TeamNet.psi on rho_d, rho_a, sigma_r and tau, and the messages the agent heard the
+    step before (bytes, its own included)."""
+
+    def __init__(self, net: TeamNet):
+        super().__init__()
+        self.net = part(net, drop=("scan", "sigma", "nu"))
+
+    def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
+                msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+        return self.net.psi(own, intr, intr_mask, msgs.float() / 255.0, msg_mask)  # LEVELS
+
+
+def psi_of(net: TeamNet) -> nn.Module:
+    return RelayPsi(net) if net.cfg.relay else Psi(net)
 
 
 class Mu(nn.Module):
@@ -111,7 +132,7 @@ class Mu(nn.Module):
     def __init__(self, net: TeamNet):
         super().__init__()
         few = {"scan": part(net.scan, core=FewGRU(net.scan.core))} if hasattr(net, "scan") else {}
-        self.net = part(net, drop=("tau",), **few)
+        self.net = part(net, drop=("tau", "sigma_r"), **few)
 
     def forward(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor,
                 msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
@@ -130,7 +151,7 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
     net = copy.deepcopy(net).cpu().eval()
     for p in net.parameters():
         p.requires_grad_(False)
-    torch.jit.script(Psi(net)).save(str(out / "psi.pt"))
+    torch.jit.script(psi_of(net)).save(str(out / "psi.pt"))
     torch.jit.script(Mu(net)).save(str(out / "mu.pt"))
     cfg: Config = net.cfg
     manifest = {
@@ -140,6 +161,7 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
         "bits": 8,
         "fov": cfg.fov,
         "comm_dropout": cfg.comm_dropout,
+        "relay": cfg.relay,
         "actions": {"index_to_action": list(ACTIONS),
                     "meaning": {"-1": "clockwise", "0": "hold", "1": "counter-clockwise"}},
         "message": {"levels": LEVELS + 1, "decode": "value = byte / 255",

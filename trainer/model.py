@@ -13,6 +13,11 @@ a bearing on the circle plus features, and
 On the circle each intruder is beaten by the defenders in an arc around it, and maximum matching of
 points to arcs is a sweep in angular order: a recurrence over that order can carry the sweep.
 mu = nu . [rho, sigma ..] is what the agent does, with logits over the actions {-1, 0, +1}.
+A relay network's psi also reads what the agent heard the step before, so news travels one radio hop per
+step (Tolstaya et al.'s delayed aggregation):
+    r     = max_k sigma_r([msg_k(t-1), own])          over the messages it heard at t-1, its own included
+    msg_t = quantize(tau([rho, r]))
+Training unrolls that on a static state (K exchange rounds, one hop each): the game moves little per step.
 
 TeamNet.forward runs the whole team at once (training); TeamNet.psi and TeamNet.mu run one agent per
 row, and trainer/export.py scripts them into psi.pt and mu.pt.
@@ -65,6 +70,8 @@ class Config:
                               "(x, y) only, as in the paper).")
     scan_dim: int = option(64, "scan: GRU state size per direction.", min=1)
     scan_layers: int = option(2, "scan: stacked bidirectional GRU layers.", min=1)
+    relay: bool = option(False, "psi also reads the messages the agent heard the step before (sigma_r, a max "
+                         "over them), so news travels beyond one radio hop, one hop per step.")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -219,7 +226,9 @@ class TeamNet(nn.Module):
         w = max(cfg.width, 1)  # width 0 keeps a dummy output, so every width has one shape
         self.rho_d = mlp(2, H, F, L)
         self.rho_a = mlp(6 if cfg.body_frame else 2, H, F, L)
-        self.tau = mlp(2 * F, H, w, L)
+        self.tau = mlp((3 if cfg.relay else 2) * F, H, w, L)
+        if cfg.relay:
+            self.sigma_r = mlp(w + 2, H, F, L)  # a heard message and the agent's own position -> relay features
         if cfg.arch == "scan":
             self.scan = Scan(cfg)  # holds sigma and nu
         else:
@@ -234,12 +243,26 @@ class TeamNet(nn.Module):
         return torch.cat([self.rho_d(own), a.sum(-2)], -1), a
 
     def message(self, rho: torch.Tensor) -> torch.Tensor:
-        """tau: rho (..., 2F) -> the message's w values in [0, 1], not yet on the 256-level grid."""
+        """tau: rho (..., 2F), or [rho, r] (..., 3F) for a relay -> the message's w values in [0, 1], not yet on
+        the 256-level grid."""
         return torch.sigmoid(self.tau(rho))[..., : self.width]
 
-    def psi(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor) -> torch.Tensor:
-        """One agent per row: own (K, 2), intr (K, M, 2), intr_mask (K, M) -> its message, uint8 (K, w)."""
-        return torch.round(self.message(self.perceive(own, intr, intr_mask)[0]) * 255.0).to(torch.uint8)  # LEVELS
+    def relayed(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
+        """sigma_r, then a max: own (..., 2), the values of the messages heard the step before vals (..., J, w),
+        heard (..., J) -> r (..., F). A max, not a sum: exact in any order, so an agent that gets its messages
+        in another order (the runtime) computes the same r."""
+        own_j = own.unsqueeze(-2) * torch.ones_like(vals[..., :1])  # (..., J, 2)
+        x = torch.relu(self.sigma_r(torch.cat([vals, own_j], -1))) * heard.unsqueeze(-1).to(vals.dtype)
+        return torch.cat([x, x.new_zeros(x.shape[:-2] + (1, x.shape[-1]))], -2).amax(-2)  # 0 when none heard
+
+    def psi(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor, vals: torch.Tensor,
+            heard: torch.Tensor) -> torch.Tensor:
+        """One agent per row: own (K, 2), intr (K, M, 2), intr_mask (K, M), and for a relay the values of the
+        messages it heard the step before vals (K, J, w), heard (K, J) -> its message, uint8 (K, w)."""
+        rho = self.perceive(own, intr, intr_mask)[0]
+        if hasattr(self, "sigma_r"):  # resolved when TorchScript compiles
+            rho = torch.cat([rho, self.relayed(own, vals, heard)], -1)
+        return torch.round(self.message(rho) * 255.0).to(torch.uint8)  # LEVELS
 
     def mu(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor, vals: torch.Tensor,
            heard: torch.Tensor) -> torch.Tensor:
@@ -255,14 +278,25 @@ class TeamNet(nn.Module):
         return self.nu(torch.cat([rho, s], -1))
 
     @torch.jit.ignore  # the team at once, for training; the export scripts psi and mu
-    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux: bool = False):
+    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux: bool = False, rounds=()):
         """own (B, N, 2), intr (B, N, M, 2), intr_mask (B, N, M), agent_mask (B, N), and heard (B, N, N)
         bool [receiver, sender]: the messages the links delivered (the diagonal, the own message, True;
         None: every present teammate's) -> logits (B, N, 3). aux: also each sender's decoded-bearing
-        error 1 - cos(decoded - true bearing), (B, N) (zero for deepsets and width 0)."""
+        error 1 - cos(decoded - true bearing), (B, N) (zero for deepsets and width 0). A relay exchanges
+        messages len(rounds) times before mu reads them, round k through the delivered mask rounds[k]
+        (None: every present teammate's), as one hop per step would on a state that stood still."""
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
-        msg = quantize(self.message(rho))  # (B, N, w)
+        if hasattr(self, "sigma_r"):
+            r = rho.new_zeros(B, N, self.feat)  # the first step: nothing heard before
+            for mask in rounds:
+                prev = quantize(self.message(torch.cat([rho, r], -1)))  # (B, N, w)
+                ok = agent_mask.unsqueeze(1).expand(B, N, N) if mask is None else agent_mask.unsqueeze(1) & mask
+                r = self.relayed(own, prev.unsqueeze(1).expand(B, N, N, prev.shape[-1]), ok)
+            rho_t = torch.cat([rho, r], -1)
+        else:
+            rho_t = rho
+        msg = quantize(self.message(rho_t))  # (B, N, w)
         recv = agent_mask.unsqueeze(1).expand(B, N, N)  # (B, receiver, sender): present senders
         if heard is not None:
             recv = recv & heard  # ... whose message arrived

@@ -23,10 +23,12 @@ import torch.nn.functional as F
 
 from sim.game import initial_states
 from sim.link import LinkSpec, TeamLinks
+from sim.radio import TeamRadio
+from sim.radio import parse as radio_parse
 from sim.rollout import play
 from trainer.data import Pool, label, random_states, size_weights, visited
 from trainer.evaluate import team_policy
-from trainer.export import Mu, Psi, export_model
+from trainer.export import Mu, export_model, psi_of
 from trainer.model import Config, TeamNet, option, param_count
 
 
@@ -54,6 +56,11 @@ class TrainConfig(Config):
     probe_every: int = option(3400, "Steps between closed-loop probes: policy/expert captures at n = 3, 6, 9, "
                               "15 on paired games, logged and kept in the manifest (0: none).", min=0)
     probe_games: int = option(60, "Games per size in each probe.", min=1)
+    radio: str = option("", "Train with a radio (sim.radio): disc:R, disc:LO-HI (each state slot its own range, "
+                        "uniform), or pathloss[:name=value,...]. Composes with --comm-dropout. Empty: every "
+                        "teammate in range.")
+    rounds: int = option(3, "relay: message exchanges unrolled on each training state, one radio hop each; "
+                         "each step draws 1..ROUNDS.", min=1)
 
     def model_config(self) -> Config:
         return Config(**{f.name: getattr(self, f.name) for f in fields(Config)})
@@ -64,6 +71,13 @@ def check(cfg: TrainConfig) -> None:
     problems = cfg.problems()
     if cfg.bearing_loss > 0 and cfg.arch != "scan":
         problems.append(f"--bearing-loss needs --arch scan (use --bearing-loss 0), got {cfg.bearing_loss}")
+    if cfg.relay and cfg.width == 0:
+        problems.append("--relay needs a message to relay: --width >= 1")
+    if cfg.radio:
+        try:
+            radio_parse(cfg.radio)
+        except ValueError as e:
+            problems.append(str(e))
     if cfg.batch < cfg.groups:
         problems.append(f"--batch must be >= --groups ({cfg.groups}), got {cfg.batch}")
     if problems:
@@ -79,18 +93,40 @@ def links(cfg: TrainConfig, it: int, group: int, B: int, N: int) -> torch.Tensor
     return torch.from_numpy(TeamLinks(LinkSpec(drop=cfg.comm_dropout), cfg.seed, games, N).heard(it))
 
 
+def delivered(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> torch.Tensor | None:
+    """What comm-dropout and the radio (sim.radio, from the defenders' angles phi (B, N)) both let through
+    at step `it`, (B, N, N) [receiver, sender]; None when every message arrives."""
+    heard = links(cfg, it, group, *phi.shape)
+    if not cfg.radio:
+        return heard
+    B, N = phi.shape
+    r = TeamRadio(radio_parse(cfg.radio), cfg.seed, np.arange(B) + group * B, N, max(cfg.width, 1))
+    r = torch.from_numpy(r.heard(it, phi))
+    return r if heard is None else heard & r
+
+
+def relay_rounds(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> list:
+    """A relay's exchange rounds before mu reads: 1..cfg.rounds (drawn from (seed, step), not the run's rng),
+    each through its own comm-dropout draws and the state's radio."""
+    if not cfg.relay:
+        return []
+    k = int(np.random.default_rng([cfg.seed, it, group]).integers(1, cfg.rounds + 1))
+    return [delivered(cfg, it, group + (j + 1) * cfg.groups, phi) for j in range(k)]
+
+
 def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
     """Play closed-loop games with the current policy (through links that drop messages as comm-dropout
     does) and keep every 4th visited state."""
     net.eval()
-    policy = team_policy(Psi(net), Mu(net))
+    policy = team_policy(psi_of(net), Mu(net), cfg.relay, max(cfg.width, 1))
     link = LinkSpec(drop=cfg.comm_dropout)
+    radio = radio_parse(cfg.radio) if cfg.radio else None
     added = 0
     for n in range(1, cfg.n_max + 1):
         games = np.arange(max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max))))
         s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, games)
         res = play(s0, policy, fov=cfg.fov, record=True, link=link, link_seed=cfg.seed * 7919 + rnd * 100 + n,
-                   indices=games)
+                   indices=games, radio=radio, width=max(cfg.width, 1))
         states = visited(res.traj, every=4)
         pool.add(*states)
         added += len(states[0])
@@ -104,12 +140,17 @@ PROBE_SEED = 777  # probe games: neither the training seeds nor the evaluation s
 PROBE_SIZES = (3, 6, 9, 15)
 
 
-def probe(net: TeamNet, cfg: TrainConfig) -> dict[int, float]:
-    """Quick paired closed-loop check: policy/expert capture ratio at a few sizes."""
+PROBE_RADIO = "disc:0.7"  # a model trained with a radio is also probed under this one
+
+
+def probe(net: TeamNet, cfg: TrainConfig, radio: str = "") -> dict[int, float]:
+    """Quick paired closed-loop check: policy/expert capture ratio at a few sizes (under `radio`)."""
     from trainer.evaluate import evaluate
 
     net.eval()
-    res = evaluate(team_policy(Psi(net), Mu(net)), cfg.fov, list(PROBE_SIZES), cfg.probe_games, PROBE_SEED)
+    w = max(cfg.width, 1)
+    res = evaluate(team_policy(psi_of(net), Mu(net), cfg.relay, w), cfg.fov, list(PROBE_SIZES), cfg.probe_games,
+                   PROBE_SEED, radio=radio_parse(radio) if radio else None, width=w)
     net.train()
     return {r["n"]: round(r["ratio"], 4) for r in res}
 
@@ -188,8 +229,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                     N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
                     states = random_states(rng, cfg.batch // cfg.groups, N, M)
                 b = label(*states, cfg.fov)
-                heard = links(cfg, it, group, *b.agent_mask.shape)
-                lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard, aux=True)
+                heard = delivered(cfg, it, group, states[0])
+                lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard, aux=True,
+                              rounds=relay_rounds(cfg, it, group, states[0]))
                 bear.append(err[b.agent_mask])
                 logit_parts.append(lg[b.employed])
                 label_parts.append(b.label[b.employed])
@@ -225,8 +267,10 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
             if cfg.probe_every and (it + 1) % cfg.probe_every == 0:
-                log.write(json.dumps({"it": it + 1, "wall_s": time.perf_counter() - t0,
-                                      "probe": probe(net, cfg)}) + "\n")
+                rec = {"it": it + 1, "wall_s": time.perf_counter() - t0, "probe": probe(net, cfg)}
+                if cfg.radio:
+                    rec["probe_radio"] = {"radio": PROBE_RADIO, "ratio": probe(net, cfg, PROBE_RADIO)}
+                log.write(json.dumps(rec) + "\n")
                 log.flush()
             if (it + 1) % cfg.ckpt_every == 0:
                 save(it + 1)
@@ -246,6 +290,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                      "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
     }
     extra["evaluation"] = probe_history(out / "log.jsonl", cfg)
+    extra["radio"] = radio_parse(cfg.radio).to_dict() if cfg.radio else None  # what it trained with
     export_model(net, out, extra)
     return net
 
@@ -257,6 +302,7 @@ def probe_history(log_path: Path, cfg: TrainConfig) -> dict:
     for line in Path(log_path).read_text().splitlines():
         rec = json.loads(line)
         if "probe" in rec:
-            probes.append({"it": rec["it"], "wall_s": round(rec["wall_s"], 1), "ratio": rec["probe"]})
+            probes.append({"it": rec["it"], "wall_s": round(rec["wall_s"], 1), "ratio": rec["probe"],
+                           **({"radio": rec["probe_radio"]} if "probe_radio" in rec else {})})
     return {"kind": "probe: policy/expert captures, paired games", "seed": PROBE_SEED, "games": cfg.probe_games,
             "sizes": list(PROBE_SIZES), "probes": probes}
