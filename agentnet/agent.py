@@ -30,6 +30,9 @@ import numpy as np
 
 from agentnet import wire
 from agentnet.link import Inbound, LinkSpec, check_rules
+from sim import radio as radio_model
+from sim.link import link_key
+from sim.radio import BIN, BINS, RadioSpec
 
 log = logging.getLogger("agentnet.agent")
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
@@ -46,13 +49,16 @@ class Protocol:
 
 class Agent:
     def __init__(self, agent_id: int, width: int, link: LinkSpec | None = None, seed: int = 0,
-                 facts: dict | None = None, unsubscribe_out: bool = False):
+                 facts: dict | None = None, unsubscribe_out: bool = False, radio: RadioSpec | None = None):
         if not 0 <= agent_id < wire.MAX_AGENTS:
             raise ValueError(f"agent id must be in 0..{wire.MAX_AGENTS - 1}, got {agent_id}")
         self.id = agent_id
         self.width = width
         self.facts = dict(facts or {})  # model facts and the hosting process, sent with every status
         self.cli_link = (link or LinkSpec()).validate("--link")
+        self.cli_radio = radio.validate("--radio") if radio is not None else None
+        self.radio = self.cli_radio  # the ctl snapshot's, when it names one
+        self.radio_keys: tuple | None = None  # (seed, game, n) -> the link keys of every sender into this agent
         self.proto = Protocol()
         self.inbound = Inbound(agent_id, seed, self.cli_link)
         self.live: set[int] = set()  # teammates whose liveliness token is up
@@ -79,6 +85,10 @@ class Agent:
         self.starts: list[tuple[int, int]] = []  # (first tick, game index) of the latest games, newest last
         self.inbound.clear()
         self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
+        self.in_range: dict[int, int] = {}  # tick -> bit mask of the senders the radio reaches this agent from
+        self.dist: np.ndarray | None = None  # chord distance to every defender this tick (with a radio)
+        self.bins = np.zeros((2, BINS), np.int64)  # awaited and read teammate messages, by distance
+        self.before: tuple[int, list[bytes]] = (-1, [])  # (tick, the messages mu read then): a relay's psi input
         self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
         self.next_obs: wire.Obs | None = None  # an observation for the container to take
         self.want_msgs = True  # a consumed defender stops hearing msg/* until the next game
@@ -185,6 +195,7 @@ class Agent:
             seed = m.get("link_seed", self.inbound.seed)
             if not isinstance(seed, int):
                 raise ValueError("link_seed")
+            radio = RadioSpec.from_dict(m["radio"], "ctl.radio") if m.get("radio") else self.cli_radio
         except (ValueError, TypeError) as e:
             self.drop("malformed", f"ctl state ({e})")
             return
@@ -199,6 +210,8 @@ class Agent:
             self._game_start(*start)
         self.state_seq = m["seq"]
         self.proto = proto
+        if radio != self.radio:
+            self.radio, self.radio_keys = radio, None
         log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
         self.status()
         if self.held_obs is not None and self.held_obs[1].ctl_seq <= self.state_seq:
@@ -212,6 +225,8 @@ class Agent:
                 "link_dropped": st["dropped"], "link_expected_drops": st["expected_drops"],
                 "link_duplicated": st["duplicated"],
                 "links": st["per_sender"], "drops": dict(self.drops)}
+        if self.bins.any():
+            info["radio_bins"] = {"expected": self.bins[0].tolist(), "delivered": self.bins[1].tolist()}
         if "process" in self.facts:
             info["process"] = self.facts["process"]
         if self.cpu0 is not None:  # the hosting process's CPU time: agents in one process share it
@@ -268,13 +283,48 @@ class Agent:
             return False
         self.tick, self.obs, self.deadline = o.tick, (own, intr), now + self.proto.comm_deadline_s
         self._prune(o.tick)
+        self.dist = None
         if self.width:
             mates = o.roster & self.peers & ~(1 << self.id)
             if mates != self.mates[0]:  # most ticks: the same teammates as the last one
                 self.mates = (mates, wire.ids(mates))
             self.expected = set(self.mates[1])
+            if self.radio is not None:
+                self._radio(o)
             self.waiting = self.expected.difference(self.lost.get(o.tick, ()), self.box.get(o.tick, ()))
         return True
+
+    def _radio(self, o: wire.Obs) -> None:
+        """The radio's verdict on every sender's message of this tick, from the true positions the simulator
+        sent (sim.radio, keyed like the links). Messages already in from senders out of reach are dropped;
+        the rest of those are not awaited."""
+        if o.team is None or len(o.team) // 4 <= self.id:
+            self.drop("no_positions", f"obs tick {o.tick}: no team positions for the radio")
+            return
+        phi = np.frombuffer(o.team, dtype="<f4").astype(np.float64)
+        if not np.isfinite(phi).all():
+            self.drop("malformed", f"obs tick {o.tick}: team positions not finite")
+            return
+        game, step = self.game_step(o.tick)
+        n, seed = len(phi), self.inbound.seed
+        if self.radio_keys is None or self.radio_keys[0] != (seed, game, n):
+            with np.errstate(over="ignore"):
+                keys = link_key(np.uint64(seed & ((1 << 64) - 1)), np.uint64(game), np.arange(n, dtype=np.uint64),
+                                np.uint64(self.id))
+            r = radio_model.game_range(self.radio, seed, [game])[0] if self.radio.model == "disc" else None
+            self.radio_keys = ((seed, game, n), keys, r)
+        _, keys, r = self.radio_keys
+        self.dist = radio_model.chord(phi[self.id], phi)
+        ok = radio_model.delivers(self.radio, keys, np.uint64(step), self.dist, self.width, r)
+        reach = wire.mask(np.flatnonzero(ok).tolist()) | 1 << self.id
+        self.in_range[o.tick] = reach
+        box = self.box.get(o.tick, {})
+        for s in list(self.expected):
+            if not reach >> s & 1:
+                self.lost.setdefault(o.tick, set()).add(s)
+                if s in box:
+                    del box[s]
+                    self.drop("radio", f"msg from {s} tick {o.tick} (out of reach)")
 
     def said(self, message: bytes, now: float) -> None:
         """psi's message for the tick being played: queue it for msg/<id>."""
@@ -292,6 +342,8 @@ class Agent:
             del self.box[t]
         for t in [t for t in self.lost if t < tick]:
             del self.lost[t]
+        for t in [t for t in self.in_range if t < oldest]:
+            del self.in_range[t]
 
     # Messages ---------------------------------------------------------------------------------------
 
@@ -320,6 +372,11 @@ class Agent:
             self.waiting.discard(s)
 
     def _deliver(self, s: int, tick: int, m: bytes) -> None:
+        reach = self.in_range.get(tick)
+        if reach is not None and not reach >> s & 1:  # the radio's verdict on that tick is known: out of reach
+            self.drop("radio", f"msg from {s} tick {tick} (out of reach)")
+            self._lose(s, tick)
+            return
         box = self.box.get(tick)
         if box is not None and s in box:
             self.drop("duplicate", f"msg from {s} tick {tick}")
@@ -390,8 +447,21 @@ class Agent:
                 out.append(m)
             elif s not in lost:
                 self.drop("missed", f"msg from {s} tick {self.tick}: deadline")
+            if self.dist is not None and s != self.id and s < len(self.dist):
+                k = min(int(self.dist[s] / BIN), BINS - 1)
+                self.bins[0, k] += 1
+                self.bins[1, k] += m is not None
         self.delivered += len(out) - 1
+        self.before = (self.tick, out)
         return out
+
+    def heard_before(self) -> list[bytes]:
+        """A relay's psi input: the messages mu read at the previous tick of this game (its own included),
+        none at a game's first step."""
+        tick, msgs = self.before
+        if tick != self.tick - 1 or self.game_step(self.tick)[1] == 0:
+            return []
+        return msgs
 
     def act(self, action: int) -> None:
         """mu's action for the tick being played: queue it for act/<id>."""

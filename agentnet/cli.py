@@ -51,6 +51,20 @@ Dup = Annotated[float, typer.Option("--duplicate", help="probability of a duplic
 Reorder = Annotated[float, typer.Option("--reorder", help="probability that a message is held back "
                                         "--reorder-ms so later ones overtake it", rich_help_panel="Link emulation")]
 ReorderMs = Annotated[float, typer.Option("--reorder-ms", rich_help_panel="Link emulation")]
+Radio = Annotated[str | None, typer.Option(
+    "--radio", help="a radio between teammates: disc:R (delivered within chord distance R, e.g. disc:0.7), "
+    "disc:LO-HI (a range per game) or pathloss[:name=value,...] (docs/radio.md)", rich_help_panel="Link emulation")]
+
+
+def _radio(text: str | None):
+    if not text:
+        return None
+    from sim.radio import parse
+
+    try:
+        return parse(text)
+    except ValueError as e:
+        _fail(str(e))
 
 
 def _zopts(connect, listen, zconfig, zmode, multicast):
@@ -99,6 +113,7 @@ def run(
     team: Annotated[str, typer.Option("--team", help="team name: keys live under agentnet/<team>/")] = "default",
     drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
     jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
+    radio: Radio = None,
     seed: Annotated[int, typer.Option("--seed", help="link emulation seed (the simulator may set it)")] = 0,
     parent_pid: Annotated[int | None, typer.Option("--parent-pid", help="exit when this parent process is gone")]
     = None,
@@ -109,8 +124,8 @@ def run(
 
     With several ids (--id 0-4) one process hosts them all, each the same agent on the wire as in a
     process of its own, with psi and mu batched over them (docs/runtime.md, "Containers").
-    Runs until SIGINT/SIGTERM or the simulator's shutdown. The --drop/--latency-ms/... options set
-    each agent's inbound links; a simulator's ctl snapshot can override them per link.
+    Runs until SIGINT/SIGTERM or the simulator's shutdown. The --drop/--latency-ms/... and --radio options
+    set each agent's inbound links; a simulator's ctl snapshot can override them per link.
     """
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
@@ -137,7 +152,7 @@ def run(
     except ModelError as e:
         _fail(str(e))
     try:
-        code = Container(ids, m, team, zopts, link, seed, parent_pid).run()
+        code = Container(ids, m, team, zopts, link, seed, parent_pid, _radio(radio)).run()
     except ValueError as e:
         _fail(str(e))
     # The session is closed and the summary logged: skip the interpreter's slow teardown (torch), during
@@ -172,6 +187,7 @@ def sim(
     max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
     drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
     jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
+    radio: Radio = None,
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
     multicast: Multicast = None, log_level: LogLevel = "info",
 ) -> None:
@@ -190,6 +206,8 @@ def sim(
                     mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
                     start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
                     max_age=max_age, max_steps=max_steps, link=link.to_dict(), record=traj is not None)
+    if (spec := _radio(radio)) is not None:
+        cfg.radio = spec.to_dict()
     try:
         cfg.validate()
     except ValueError as e:
@@ -229,7 +247,7 @@ def _progress_bar():
 
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
-            log_level: str, secure: Path | None = None, games: int | None = None) -> dict:
+            log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -242,6 +260,10 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
         from dataclasses import replace
 
         sc = replace(sc, games=games)
+    if radio:  # the command line's radio replaces the scenario's
+        from dataclasses import replace
+
+        sc = replace(sc, radio=_radio(radio))
     cb, bar = _progress_bar()
 
     def started(team: str, logdir: Path) -> None:
@@ -286,6 +308,7 @@ def launch(
     secure: Annotated[Path | None, typer.Option("--secure", help="a folder made by `agentnet secure init`: TLS with "
                                                 "mutual authentication, user/password and per-agent access control",
                                                 rich_help_panel="Zenoh")] = None,
+    radio: Radio = None,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
@@ -296,7 +319,7 @@ def launch(
     """
     _logging(log_level)
     zopts = _zopts(connect, None, zenoh_config, None, None)
-    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure)
+    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio)
     if traj is not None:
         import numpy as np
 

@@ -42,6 +42,7 @@ from agentnet.batch import msg_batch, obs_batch
 from agentnet.link import LinkSpec
 from agentnet.model import Model
 from agentnet.zconf import ZenohOptions, effective_mode, open_session
+from sim.radio import RadioSpec
 
 log = logging.getLogger("agentnet.agent")
 BLOCK = zenoh.CongestionControl.BLOCK  # never drop silently under load: losses are the link emulation's job
@@ -69,7 +70,8 @@ def id_list(ids: list[int]) -> str:
 
 class Container:
     def __init__(self, ids: list[int], model: Model, team: str = "default", zopts: ZenohOptions | None = None,
-                 link: LinkSpec | None = None, seed: int = 0, parent_pid: int | None = None):
+                 link: LinkSpec | None = None, seed: int = 0, parent_pid: int | None = None,
+                 radio: RadioSpec | None = None):
         if not ids or len(set(ids)) != len(ids):
             raise ValueError(f"a container hosts one or more distinct agent ids, got {ids}")
         self.model = model
@@ -81,7 +83,7 @@ class Container:
         facts = {"model": str(model.path), "width": self.width, "fov": model.fov, "pid": os.getpid(),
                  "process": self.process}
         unsubscribe_out = effective_mode(self.zopts) == "client"
-        self.agents = [Agent(i, self.width, link, seed, facts, unsubscribe_out) for i in sorted(ids)]
+        self.agents = [Agent(i, self.width, link, seed, facts, unsubscribe_out, radio) for i in sorted(ids)]
         self.by_id = {a.id: a for a in self.agents}
         self.lock = threading.Lock()  # guards the agents and the state below; never held across a zenoh call
         self.wake = threading.Event()
@@ -337,7 +339,11 @@ class Container:
         self.gather_until = INF
         if players and self.width:
             own, intr, seen = obs_batch([a.obs for a in players])
-            said = self.model.psi(own, intr, seen).numpy()
+            if self.model.relay:  # psi also reads what each agent heard at the tick before
+                said = self.model.psi(own, intr, seen, *msg_batch([a.heard_before() for a in players],
+                                                                   self.width)).numpy()
+            else:
+                said = self.model.psi(own, intr, seen).numpy()
             for a, m in zip(players, said, strict=True):
                 a.said(m.tobytes(), now)
             # Hosted teammates hear these now, each through its own link from the sender, as if over the wire.

@@ -270,8 +270,9 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                 if grp[0] in started:  # a process starts whole (scenario.parse checks it)
                     procs.start(k)
             points = sc.points()
-            for j, (fld, value, link) in enumerate(points):
+            for j, (fld, value, link, radio) in enumerate(points):
                 cfg = SimConfig(**{**play_of(sc), "fov": fov}, team=team, link=link.to_dict(), links=sc.links,
+                                radio=radio.to_dict() if radio else {},
                                 expect=sc.agents, record=record, shutdown=j == len(points) - 1,
                                 run_id=f"{team}-{j}")
                 def prog(d: int, g: int, j: int = j) -> None:  # after each game, before any shutdown

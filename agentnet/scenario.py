@@ -14,6 +14,8 @@ from pathlib import Path
 from agentnet import wire
 from agentnet.link import LinkSpec, check_rules
 from agentnet.settings import PLAY_FIELDS, Play, problems, types
+from sim.radio import RadioSpec
+from sim.radio import parse as radio_parse
 
 FAULT_KINDS = ("kill", "restart", "add", "partition", "heal", "link")
 LINK_FIELDS = tuple(LinkSpec().to_dict())
@@ -57,27 +59,41 @@ class Scenario(Play):
     link: LinkSpec = field(default_factory=LinkSpec)
     links: list[dict] = field(default_factory=list)
     faults: list[Fault] = field(default_factory=list)
-    sweep_field: str | None = None  # a [link] field swept over sweep_values, one run per value
+    radio: RadioSpec | None = None  # [radio]: the agents' radio (sim.radio); None: every teammate in reach
+    sweep_field: str | None = None  # a [link] field, or "radio", swept over sweep_values, one run per value
     sweep_values: list = field(default_factory=list)
     description: str = ""
     source: str | None = None
 
-    def points(self) -> list[tuple[str | None, object, LinkSpec]]:
-        """(field, value, link) for each run: one per sweep value, or the single run."""
+    def points(self) -> list[tuple[str | None, object, LinkSpec, RadioSpec | None]]:
+        """(field, value, link, radio) for each run: one per sweep value, or the single run."""
         if not self.sweep_field:
-            return [(None, None, self.link)]
-        return [(self.sweep_field, v, replace(self.link, **{self.sweep_field: v})) for v in self.sweep_values]
+            return [(None, None, self.link, self.radio)]
+        if self.sweep_field == "radio":
+            return [("radio", v, self.link, _radio(v, "sweep.radio")) for v in self.sweep_values]
+        return [(self.sweep_field, v, replace(self.link, **{self.sweep_field: v}), self.radio)
+                for v in self.sweep_values]
 
     def to_dict(self) -> dict:
         return {"name": self.name, "source": self.source, "model": str(self.model),
                 **{k: getattr(self, k) for k in PLAY_FIELDS}, "agents": self.agents, "processes": self.processes,
                 "link": self.link.to_dict(), "links": self.links, "faults": [f.to_dict() for f in self.faults],
+                "radio": self.radio.to_dict() if self.radio else None,
                 "sweep": {self.sweep_field: self.sweep_values} if self.sweep_field else None}
 
 
 # The top-level fields: the simulator's settings (agentnet.settings.Play), then the launch's own.
 TOP = {"name": str, "description": str, "model": str, **types(), "team": str, "agents": (int, list),
-       "agents_per_process": int, "processes": list, "link": dict, "links": list, "faults": list, "sweep": dict}
+       "agents_per_process": int, "processes": list, "link": dict, "links": list, "faults": list, "sweep": dict,
+       "radio": (dict, str)}
+
+
+def _radio(v, where: str) -> RadioSpec:
+    """A radio as a scenario writes it: a table ({model = "disc", range = 0.7}) or the command line's
+    spelling ("disc:0.7")."""
+    if isinstance(v, str):
+        return radio_parse(v, where)
+    return RadioSpec.from_dict(v, where)
 FAULT_KEYS = {"kind": str, "game": int, "step": int, "agent": int, "process": int, "groups": list, "link": dict,
               "wait": bool}
 PROCESS_FAULTS = ("kill", "restart", "add")
@@ -144,6 +160,7 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
         try:
             link = LinkSpec.from_dict(data.get("link", {}), "link")
             links = check_rules(data.get("links", []), "links")
+            radio = _radio(data["radio"], "radio") if "radio" in data else None
         except ValueError as e:
             err(str(e))
         for j, r in enumerate(links):
@@ -158,15 +175,20 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
         if "sweep" in data:
             sw = data["sweep"]
             if len(sw) != 1:
-                err(f"sweep must have exactly one field (one of {', '.join(LINK_FIELDS)}), got {list(sw)}")
+                err(f"sweep must have exactly one field (radio, or one of {', '.join(LINK_FIELDS)}), got {list(sw)}")
             (sweep_field, sweep_values), = sw.items()
-            if sweep_field not in LINK_FIELDS:
-                err(f"sweep.{sweep_field} is not a link setting (one of {', '.join(LINK_FIELDS)})")
+            if sweep_field not in LINK_FIELDS + ("radio",):
+                err(f"sweep.{sweep_field} is not a link setting or radio (one of radio, {', '.join(LINK_FIELDS)})")
             if not isinstance(sweep_values, list) or not sweep_values:
                 err(f"sweep.{sweep_field} must be a non-empty list")
             for j, v in enumerate(sweep_values):
                 try:
-                    replace(link, **{sweep_field: v}).validate(f"sweep.{sweep_field}[{j}]")
+                    if sweep_field == "radio":
+                        if not isinstance(v, (str, dict)):
+                            raise ValueError(f"sweep.radio[{j}] must be a radio such as \"disc:0.7\" or a table")
+                        _radio(v, f"sweep.radio[{j}]")
+                    else:
+                        replace(link, **{sweep_field: v}).validate(f"sweep.{sweep_field}[{j}]")
                 except ValueError as e:
                     err(str(e).replace(f".{sweep_field}[{j}].{sweep_field}", f".{sweep_field}[{j}]"))
             if faults:
@@ -178,7 +200,7 @@ def parse(data: dict, where: str = "scenario", base: Path | None = None, model: 
     return Scenario(
         **{k: data[k] for k in PLAY_FIELDS if k in data}, name=data.get("name", Path(where).stem),
         model=_resolve_model(data["model"], base), team=data.get("team"), agents=agents, processes=processes,
-        link=link, links=links, faults=faults, sweep_field=sweep_field, sweep_values=sweep_values,
+        link=link, links=links, faults=faults, radio=radio, sweep_field=sweep_field, sweep_values=sweep_values,
         description=data.get("description", ""),
     )
 

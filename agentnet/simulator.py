@@ -30,6 +30,7 @@ from agentnet import wire
 from agentnet.settings import Play, play_of, problems
 from sim.game import DT, initial_states, step
 from sim.observe import check_fov, observe
+from sim.radio import BIN, BINS, RadioSpec
 from sim.rollout import rollout
 
 log = logging.getLogger("agentnet.sim")
@@ -48,6 +49,7 @@ class SimConfig(Play):
     link: dict = field(default_factory=dict)  # default link settings for the agents, LinkSpec fields
     links: list = field(default_factory=list)  # per-link rules
     link_seed: int | None = None  # default: seed
+    radio: dict = field(default_factory=dict)  # the agents' radio (sim.radio.RadioSpec fields); empty: none
     expect: list[int] | None = None  # agents to wait for before the first game (default 0..n-1)
     record: bool = False  # keep the trajectory (phi, d_alive, p, i_alive) for plots
     shutdown: bool = True  # tell the agents to exit at the end
@@ -60,6 +62,8 @@ class SimConfig(Play):
             bad.insert(0, "n is missing")
         if bad:
             raise ValueError("; ".join(bad))
+        if self.radio:
+            RadioSpec.from_dict(self.radio, "radio")
         if any(not 0 <= i < self.n for i in self.expect or []):
             raise ValueError(f"expect holds ids outside 0..{self.n - 1}")
         return self
@@ -177,7 +181,7 @@ class SimService:
         self.ctl_seq = self._ctl("state", run=self.run_id, mode=c.mode, comm_deadline_ms=c.comm_deadline_ms,
                                  max_age=c.max_age, link=self.link, links=self.links,
                                  link_seed=c.seed if c.link_seed is None else c.link_seed,
-                                 game_start=self.game_start)
+                                 game_start=self.game_start, radio=c.radio)
 
     def set_links(self, link: dict | None = None, links: list | None = None) -> None:
         """Change the agents' link settings from the next tick on (a fault)."""
@@ -322,6 +326,7 @@ class SimService:
         roster = wire.mask(in_play)
         own = ob.own[0].astype("<f4")
         intr = ob.intr[0].astype("<f4")
+        team = state.phi[0].astype("<f4").tobytes()  # for the agents' emulated radio, never their policy
         seen = ob.intr_mask[0]
         with self.cv:
             self.tick += 1
@@ -337,7 +342,7 @@ class SimService:
         t0 = time.monotonic()
         for i in in_play:
             pubs[i].put(wire.pack_obs(tick, self.game, True, roster, self.ctl_seq, own[i].tobytes(),
-                                      intr[i][seen[i]].tobytes()))
+                                      intr[i][seen[i]].tobytes(), team))
         if c.mode == "lockstep":
             end = t0 + c.act_deadline_ms / 1000.0
             with self.cv:
@@ -390,6 +395,14 @@ class SimService:
                 tot[key] += int(r.get(key, 0))
             tot["link_expected_drops"] += float(r.get("link_expected_drops", 0.0))
             drops.update({k: int(v) for k, v in r.get("drops", {}).items()})
+        bins = np.zeros((2, BINS), np.int64)  # expected, delivered teammate messages by distance
+        for r in reps.values():
+            rb = r.get("radio_bins")
+            if isinstance(rb, dict):
+                for j, key in enumerate(("expected", "delivered")):
+                    v = rb.get(key)
+                    if isinstance(v, list) and len(v) == BINS and all(type(x) is int for x in v):
+                        bins[j] += np.asarray(v)
         infos = list(self.info.values())
         models = sorted({str(i.get("model")) for i in infos})
         widths = sorted({int(i.get("width", -1)) for i in infos})
@@ -433,6 +446,14 @@ class SimService:
                 "offered": offered, "dropped": tot["link_dropped"], "duplicated": tot["link_duplicated"],
                 "configured_drop_rate": tot["link_expected_drops"] / offered if offered else None,
                 "measured_drop_rate": tot["link_dropped"] / offered if offered else None,
+            },
+            "radio": {
+                "configured": c.radio or None,
+                # every teammate message an agent awaited, and how many it read, by chord distance (game units)
+                "by_distance": [{"d": [round(k * BIN, 3), round((k + 1) * BIN, 3)], "expected": int(bins[0, k]),
+                                 "delivered": int(bins[1, k]),
+                                 "fraction": float(bins[1, k] / bins[0, k]) if bins[0, k] else None}
+                                for k in range(BINS)],
             },
             "faults": self.faults,
             "events": self.events,

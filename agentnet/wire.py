@@ -3,7 +3,7 @@
 msgpack only, no heavy imports, so a monitor or a test can read the traffic with nothing else.
 All keys live under agentnet/<team>/:
 
-    obs/<id>    sim -> agent   [tick, game, alive, roster, ctl_seq, own, intr]
+    obs/<id>    sim -> agent   [tick, game, alive, roster, ctl_seq, own, intr, team]
     msg/<id>    agent -> team  [tick, message]                  message: the w bytes of psi, unpadded
     act/<id>    agent -> sim   [tick, action, peers] or [tick, None, peers, info]   (status / report)
     ctl         sim -> all     {"type": ..., "seq": ...}         state, start, out, end, shutdown
@@ -13,7 +13,9 @@ All keys live under agentnet/<team>/:
 from the past is recognizable in any game. `roster` and `peers` are bit masks of agent ids (bit i =
 agent i): the defenders still in play, and the teammates an agent hears alive. `own` is the agent's
 (x, y) and `intr` the (x, y) of each intruder it observes, as little-endian float32 bytes (8 per
-point). Inbound data is untrusted: every unpack_* raises WireError with a short reason that the
+point). `team` is every defender's true angle (float32 LE, 4 bytes per id 0..n-1): the emulated radio
+reads distances from it, the policy never sees it (an older simulator sends no `team`: no radio).
+Inbound data is untrusted: every unpack_* raises WireError with a short reason that the
 receiver counts.
 """
 
@@ -30,7 +32,7 @@ MAX_AGENTS = 64  # ids 0..63 fit the roster/peers bit masks
 MAX_WIDTH = 7
 MAX_INTRUDERS = 64
 MAX_MSG_BYTES = 32  # a msg/<id> payload: w + a few bytes of framing
-MAX_OBS_BYTES = 64 + 8 * (MAX_INTRUDERS + 1)
+MAX_OBS_BYTES = 64 + 8 * (MAX_INTRUDERS + 1) + 4 * MAX_AGENTS
 MAX_ACT_BYTES = 4096  # reports carry a small stats map
 MAX_CTL_BYTES = 65536
 ACTIONS = (-1, 0, 1)
@@ -172,23 +174,28 @@ class Obs(NamedTuple):
     ctl_seq: int  # the ctl state snapshot this observation needs
     own: bytes  # 8 bytes: x, y as float32 LE
     intr: bytes  # 8 bytes per observed intruder
+    team: bytes | None = None  # 4 bytes per defender id: its true angle (for the emulated radio only)
 
 
-def pack_obs(tick: int, game: int, alive: bool, roster: int, ctl_seq: int, own: bytes, intr: bytes) -> bytes:
-    return msgpack.packb([tick, game, alive, roster, ctl_seq, own, intr])
+def pack_obs(tick: int, game: int, alive: bool, roster: int, ctl_seq: int, own: bytes, intr: bytes,
+             team: bytes | None = None) -> bytes:
+    m = [tick, game, alive, roster, ctl_seq, own, intr]
+    return msgpack.packb(m if team is None else m + [team])
 
 
 def unpack_obs(payload: bytes) -> Obs:
     m = _unpack(payload, MAX_OBS_BYTES)
-    if type(m) is not list or len(m) != 7:
-        raise WireError("malformed", "obs is not a 7-element array")
-    tick, game, alive, roster, ctl_seq, own, intr = m
+    if type(m) is not list or len(m) not in (7, 8):
+        raise WireError("malformed", "obs is not a 7- or 8-element array")
+    tick, game, alive, roster, ctl_seq, own, intr = m[:7]
+    team = m[7] if len(m) == 8 else None
     if not (_is_int(tick) and tick >= 0 and _is_int(game) and game >= 0 and type(alive) is bool
             and _is_int(roster) and 0 <= roster < 1 << MAX_AGENTS and _is_int(ctl_seq) and ctl_seq >= 0
             and type(own) is bytes and len(own) == 8 and type(intr) is bytes and len(intr) % 8 == 0
-            and len(intr) <= 8 * MAX_INTRUDERS):
+            and len(intr) <= 8 * MAX_INTRUDERS
+            and (team is None or (type(team) is bytes and len(team) % 4 == 0 and len(team) <= 4 * MAX_AGENTS))):
         raise WireError("malformed", "obs fields")
-    return Obs(tick, game, alive, roster, ctl_seq, own, intr)
+    return Obs(tick, game, alive, roster, ctl_seq, own, intr, team)
 
 
 def points(b: bytes) -> list[tuple[float, float]]:

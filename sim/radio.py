@@ -23,14 +23,15 @@ game index): a model trained across a spread of ranges draws them so.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
-from scipy.special import erfc
 
 from sim.link import _M64, _mix, link_key, uniform
 
 MODELS = ("disc", "pathloss")
+BIN, BINS = 0.25, 8  # distance bins (game units) that reports count deliveries in: [0, 0.25), ..., [1.75, 2]
 SHADOW_A, SHADOW_B, DELIVER = 8, 9, 10  # draw numbers, beside sim.link's 0..6
 RANGE_DRAW = 0x52414E4745  # "RANGE": the key of a game's drawn disc range
 
@@ -110,8 +111,10 @@ def parse(text: str, where: str = "--radio") -> RadioSpec:
     model, _, rest = text.strip().partition(":")
     try:
         if model == "disc":
-            lo, dash, hi = rest.partition("-")
-            return RadioSpec("disc", float(lo), float(hi) if dash else None).validate(where)
+            m = re.fullmatch(r"\s*(-?[0-9.eE+]+)\s*(?:-\s*(-?[0-9.eE+]+)\s*)?", rest)
+            if m is None:
+                raise ValueError(f"{where} must be disc:R or disc:LO-HI with numbers, got {text!r}")
+            return RadioSpec("disc", float(m[1]), float(m[2]) if m[2] else None).validate(where)
         if model == "pathloss":
             kw = {}
             for item in filter(None, rest.split(",")):
@@ -144,6 +147,8 @@ def rx_power_dbm(spec: RadioSpec, d, shadow=0.0):
 
 def packet_error(spec: RadioSpec, d, width: int, shadow=0.0):
     """PER of a frame of w + overhead bytes at chord distance d: 1 - (1 - BER)^bits, BER = erfc(sqrt(SNR))."""
+    from scipy.special import erfc  # here: a scenario check imports this module, and needs no scipy
+
     snr = 10.0 ** ((rx_power_dbm(spec, d, shadow) - spec.noise_floor_dbm) / 10.0)  # P_rx / P_noise
     ber = np.minimum(erfc(np.sqrt(snr)), 1.0)
     bits = 8 * (width + spec.overhead_bytes)

@@ -24,6 +24,22 @@ def tiny_model(tmp_path_factory) -> Path:
     return export_model(net, tmp_path_factory.mktemp("tiny"))
 
 
+@pytest.fixture(scope="session")
+def tiny_relay(tmp_path_factory) -> Path:
+    """A tiny exported relay model (scan, width 2, fov 360): its psi reads what the agent heard the step before."""
+    import torch
+
+    from trainer.export import export_model
+    from trainer.model import Config, TeamNet
+
+    torch.manual_seed(0)
+    net = TeamNet(Config(width=2, hidden=8, feat=8, layers=2, scan_dim=4, scan_layers=1, relay=True))
+    with torch.no_grad():  # larger weights, so that what an agent heard before changes what it says and does
+        for p in [*net.sigma_r.parameters(), *net.tau.parameters()]:
+            p.mul_(6.0)
+    return export_model(net, tmp_path_factory.mktemp("relay"))
+
+
 @pytest.fixture(autouse=True)
 def _temp_in_tmp_path(tmp_path, monkeypatch):
     """Temporary folders go under the test's tmp_path, which pytest prunes: a launch without `logs` keeps its
