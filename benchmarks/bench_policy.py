@@ -1,4 +1,5 @@
-"""Cost of one agent's psi + mu call, TorchScript, one thread: each architecture in the same run.
+"""Cost of one agent's psi + mu call, TorchScript, one thread: each architecture in the same run (a relay's psi
+reads the n messages heard the step before).
 
     python benchmarks/bench_policy.py [--models models/fov360-w1 models/fov360-w1-deepsets] [--n 15]
     python benchmarks/bench_policy.py --fresh   # untrained networks of each arch and scan core
@@ -41,12 +42,16 @@ def call_us(m, args, calls: int) -> float:
     t = time.perf_counter()
     with torch.inference_mode():  # as the agents run them
         for _ in range(calls):
-            m.psi(own, intr, seen)
+            if m.relay:  # it also reads what it heard the step before: as many messages again
+                m.psi(own, intr, seen, msgs, mm)
+            else:
+                m.psi(own, intr, seen)
             m.mu(own, intr, seen, msgs, mm)
     return (time.perf_counter() - t) / calls * 1e6
 
 
-FRESH = {"deepsets": dict(arch="deepsets"), "bigru-2": dict(arch="scan")}  # the two shipped kinds
+FRESH = {"deepsets": dict(arch="deepsets"), "bigru-2": dict(arch="scan"),  # the shipped kinds
+         "bigru-2-relay-w2": dict(arch="scan", relay=True, width=2)}
 # The other scan cores (halves, mingru, context, conv, stride 2) were timed with this script up to commit a30951c.
 
 
@@ -62,7 +67,8 @@ def core(manifest: dict) -> str:
     net = manifest.get("network", {})
     if manifest.get("arch", "deepsets") != "scan":
         return "deepsets"
-    return f"scan bigru {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}"
+    relay = " + relay" if manifest.get("relay") else ""
+    return f"scan bigru {net.get('scan_layers', 1)}x{net.get('scan_dim', 64)}{relay}"
 
 
 def main() -> None:

@@ -344,11 +344,35 @@ def baselines() -> list[str]:
     return out
 
 
+RANGES = ("2.0", "1.4", "1.0", "0.7", "0.5", "0.35")
+RADIO_ROWS = [("greedy (no messages)", "greedy"), ("engineered, 1 hop", "engineered"),
+              ("engineered flood (relays every angle)", "flood"), ("fov360-w1 (trained without radio)", "fov360-w1"),
+              ("fov360-w1-radio (radio-trained, 1 hop)", "fov360-w1-radio"), ("fov360-w2-relay (relay)", "fov360-w2-relay")]
+
+
+def radio(n: int = 9) -> list[str]:
+    """trainer eval --radio disc:R: captures / expert against the range R, at one team size."""
+    out = head(["policy"] + [f"R = {r}" for r in RANGES], len(RANGES))
+    for label, name in RADIO_ROWS:
+        if name == "greedy":
+            d = load("radio_greedy")
+            cells = [f"{by_n(d)[n]:.3f}" if d and n in by_n(d) else ""] * len(RANGES)
+        else:
+            cells = []
+            for r in RANGES:
+                d = load(f"radio_{name}_{r}")
+                cells.append(f"{by_n(d)[n]:.3f}" if d and n in by_n(d) else "")
+        if any(cells):
+            out.append(row([label] + cells))
+    return out
+
+
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
           "policy-cost": policy_cost, "cores": cores, "probes": probes,
-          "variants": variants, "baselines": baselines}
+          "variants": variants, "baselines": baselines,
+          "radio-9": lambda: radio(9), "radio-15": lambda: radio(15)}
 
 
 def pages() -> list[Path]:

@@ -110,6 +110,34 @@ def plot_drop(results: list[dict], path: Path) -> Path:
     return path
 
 
+def plot_radio(results: list[dict], path: Path) -> Path:
+    """Captures / expert against the radio's range, n = 9 and 15 side by side, one line per policy."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), sharey=True)
+    lines: dict[str, dict[int, list]] = {}
+    for r in results:
+        name = r["_file"][len("radio_"):].rsplit("_", 1)[0] if r.get("radio") else "greedy"
+        for row in r["results"]:
+            R = r["radio"]["range"] if r.get("radio") else None
+            lines.setdefault(name, {}).setdefault(row["n"], []).append((R, row["ratio"]))
+    for ax, n in zip(axes, (9, 15), strict=True):
+        for name, by in sorted(lines.items()):
+            pts = by.get(n, [])
+            if name == "greedy" and pts:
+                ax.axhline(pts[0][1], color="grey", ls=":", label="greedy (no messages)")
+            elif pts:
+                ax.plot(*zip(*sorted(pts), strict=True), "o-", label=name, ms=4)
+        ax.set_title(f"n = {n}")
+        ax.set_xlabel("radio range R (chord distance; 2 = everyone)")
+        ax.invert_xaxis()
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("captures / expert")
+    axes[1].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
 def plot_training(models: dict[str, dict], path: Path) -> Path:
     """Closed-loop probe ratio (paired with the expert) against training wall time, from the manifests."""
     fig, ax = plt.subplots(figsize=(6, 3.8))
@@ -241,6 +269,9 @@ def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
     drops = [r for r in res if r["_file"].startswith("drop_")]
     if drops:
         made.append(plot_drop(drops, out / "captures_vs_drop.png"))
+    radios = [r for r in res if r["_file"].startswith("radio_")]
+    if radios:
+        made.append(plot_radio(radios, out / "captures_vs_radio.png"))
     trained = {d.name: json.loads((d / "manifest.json").read_text()) for d in sorted(Path(models_dir).iterdir())
                if (d / "manifest.json").is_file()}
     trained = {k: m for k, m in trained.items() if m.get("evaluation", {}).get("probes")}
