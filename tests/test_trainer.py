@@ -21,7 +21,7 @@ from trainer.data import label, random_states
 from trainer.evaluate import evaluate, parse_sizes, team_policy
 from trainer.export import FewGRU, Mu, Psi, export_model, load_shipped, same_actions
 from trainer.model import BiGRU, Config, TeamNet
-from trainer.train import TrainConfig, links, train
+from trainer.train import TrainConfig, check, links, train
 
 TINY = dict(hidden=12, feat=12, layers=2)
 SCAN = dict(arch="scan", scan_dim=8, scan_layers=1)
@@ -274,6 +274,36 @@ def test_tiny_training_with_comm_dropout_and_dagger(tmp_path):
     log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [r["dagger_round"] for r in log if "dagger_round" in r] == [0] and log[0]["added"] > 0
     assert load_model(tmp_path).manifest["comm_dropout"] == 0.5
+
+
+def test_tiny_relay_trains_under_a_radio(tmp_path):
+    """A relay trained with a spread of disc ranges: the radio masks its rounds and its DAgger games, and the
+    manifest says what it is and what radio it saw."""
+    cfg = TrainConfig(iters=4, batch=8, dagger=1, dagger_games=1, n_max=3, probe_every=0, relay=True, width=2,
+                      radio="disc:0.3-2.0", rounds=2, **TINY, **SCAN)
+    train(cfg, tmp_path, show_progress=False)
+    m = load_model(tmp_path)
+    assert m.relay and m.manifest["radio"] == {"model": "disc", "range": 0.3, "range_hi": 2.0}
+    log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["added"] > 0 for r in log if "dagger_round" in r] == [True]
+
+
+def test_radio_masks_what_training_delivers():
+    from trainer.train import delivered, relay_rounds
+
+    phi = np.array([[0.0, 0.3, np.pi], [0.0, 2.0, 4.0]])
+    cfg = TrainConfig(radio="disc:0.5", relay=True, rounds=3)
+    heard = delivered(cfg, 7, 0, phi).numpy()
+    np.testing.assert_array_equal(heard[0], [[1, 1, 0], [1, 1, 0], [0, 0, 1]])  # 0.3 rad apart: chord 0.299
+    np.testing.assert_array_equal(heard[1], np.eye(3, dtype=bool))  # 2 rad apart: chord 1.68
+    assert delivered(TrainConfig(), 7, 0, phi) is None  # no radio, no dropout: everyone
+    ks = {len(relay_rounds(cfg, it, 0, phi)) for it in range(40)}
+    assert ks == {1, 2, 3}  # every depth from 1 to --rounds
+    assert relay_rounds(TrainConfig(), 3, 0, phi) == []
+    with pytest.raises(ValueError, match="--radio"):
+        check(TrainConfig(radio="disc:-1"))
+    with pytest.raises(ValueError, match="--relay needs"):
+        check(TrainConfig(relay=True, width=0))
 
 
 def test_tiny_scan_trains_and_learns_a_bearing(tmp_path):
