@@ -370,3 +370,18 @@ def test_train_command_stops_resumes_and_refuses_another_config(tmp_path):
     assert "different configuration" in other.output and "--hidden 8 there, 16 here" in other.output
     bad = run.invoke(app, ["train", *CLI_TINY, "--out", str(tmp_path / "bad"), "--width", "9"])
     assert bad.exit_code == 2 and "--width must be <= 7, got 9" in bad.output
+
+
+def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
+    """trainer eval --jobs 2 (spawned workers, every other game each) gives the per-game results of one process,
+    for a relay model under a radio with lossy links."""
+    out = []
+    for jobs in (1, 2):
+        p = tmp_path / f"j{jobs}.json"
+        r = CliRunner().invoke(app, ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "5", "--seed",
+                                     "4", "--radio", "pathloss", "--drop", "0.2", "--jobs", str(jobs), "--json", str(p)])
+        assert r.exit_code == 0, r.output
+        out.append(json.loads(p.read_text())["results"])
+    assert out[0] == out[1]
+    r = CliRunner().invoke(app, ["eval", "--model", "greedy", "--jobs", "0"])
+    assert r.exit_code == 2 and "--jobs must be >= 1" in r.output

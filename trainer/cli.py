@@ -88,6 +88,8 @@ def eval_(
     plot: Path = typer.Option(None, help="Write a captures-vs-size plot here."),
     threads: int = typer.Option(1, help="Torch threads. The calls are small: one thread is fastest, and "
                                 "more than the free cores makes them spin."),
+    jobs: int = typer.Option(1, help="Worker processes, each playing every JOBS-th game (one thread each): "
+                             "the same games, game for game, in less time on several cores."),
 ):
     """Closed-loop games to the end, the policy and the expert on the same seeded games.
 
@@ -112,6 +114,8 @@ def eval_(
         radio_spec = radio_parse(radio) if radio else None
         if fov is not None and fov not in (360, 180):
             raise ValueError(f"--fov must be 360 or 180, got {fov}")
+        if jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {jobs}")
         if model in BASELINES:
             width, comm = None, None
             f = fov or 360
@@ -128,8 +132,19 @@ def eval_(
     except ValueError as e:
         _fail(str(e))
     rows = []
-    for n in track(sz, description=f"eval {model}"):
-        rows += evaluate(policy, f, [n], games, seed, link=link, radio=radio_spec, width=w)
+    pool = None
+    if jobs > 1:  # spawned, so a worker starts clean of this process's torch threads
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+        policy = model
+    try:
+        for n in track(sz, description=f"eval {model}"):
+            rows += evaluate(policy, f, [n], games, seed, link=link, radio=radio_spec, width=w, pool=pool, jobs=jobs)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     res = {"model": model, "fov": f, "width": width, "comm_dropout": comm, "drop": drop, "seed": seed,
            "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None, "results": rows}
     where = f", radio {radio_spec.label()}" if radio_spec else ""

@@ -88,16 +88,49 @@ def baseline_policy(name: str):
     raise ValueError(f"unknown policy {name!r}; use a model folder or one of {', '.join(BASELINES)}")
 
 
+def load_policy(name: str) -> tuple[Callable | str, int]:
+    """A model folder or a baseline name -> (team policy, message width for the radio's frames)."""
+    if name in BASELINES:
+        return baseline_policy(name), 1
+    from agentnet.model import load_model
+
+    m = load_model(name)
+    w = max(m.width, 1)
+    return team_policy(m.psi, m.mu, m.relay, w), w
+
+
+_LOADED: dict[str, tuple] = {}  # a worker process's policies, loaded once
+
+
+def _play_part(name: str, n: int, seed: int, idx: np.ndarray, fov: int, link, radio) -> tuple:
+    """A worker's share of one size: the policy's and the expert's captures on games idx."""
+    torch.set_num_threads(1)
+    if name not in _LOADED:
+        _LOADED[name] = load_policy(name)
+    policy, width = _LOADED[name]
+    pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width).captures
+    return pol, rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
+
+
 def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None,
-             link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1) -> list[dict]:
+             link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1, pool=None, jobs: int = 1) -> list[dict]:
     """Per size: the policy's and the expert's captures on the same games; the policy's messages go
     through `link` and `radio` (sim.link, sim.radio, seeded by `seed`; the radio's frames hold `width`
-    bytes), the expert's need none."""
+    bytes), the expert's need none. With `pool` (a concurrent.futures executor of k = `jobs` workers), `policy` is
+    a model folder or a baseline name, and game i % k goes to worker i % k: every draw depends on the game
+    index alone, so the games are those of one process."""
     out = []
     for n in sizes:
         idx = np.arange(games)
-        pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width).captures
-        exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
+        if pool is not None:
+            k = jobs
+            parts = [pool.submit(_play_part, policy, n, seed, idx[j::k], fov, link, radio) for j in range(k)]
+            pol, exp = np.zeros(games, np.int64), np.zeros(games, np.int64)
+            for j, f in enumerate(parts):
+                pol[j::k], exp[j::k] = f.result()
+        else:
+            pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width).captures
+            exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
         e, p = float(exp.mean()), float(pol.mean())
         out.append({
             "n": n, "games": games, "expert_captures": e, "policy_captures": p,
