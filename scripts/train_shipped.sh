@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Train the shipped scan models (one core each, all three at once). Resumable: rerun after an interruption
+# Train the shipped scan models (one core each, three at once, then two). Resumable: rerun after an interruption
 # and each run picks up from its checkpoint; finished runs are skipped. Copy runs/<name>/{psi.pt,mu.pt,
 # manifest.json,log.jsonl} into models/<name> to ship them.
 set -euo pipefail
@@ -17,4 +17,10 @@ one fov360-w1 "--fov 360 --width 1" &
 one fov180-w2 "--fov 180 --width 2 --iters 5000 --probe-every 2500" &
 # fov360-w1-drop30 is for links that drop 30 %: trained at 0.5, it kept more at 30 % drop than trained at 0.3.
 one fov360-w1-drop30 "--fov 360 --width 1 --comm-dropout 0.5" &
+wait
+# Under a radio (docs/radio.md), each trained across disc ranges 0.3 to 2.0, 4,000 steps to stay inside the
+# 60-minute budget: the one-hop twin of fov360-w1, and the relay (w = 2: one byte for the sender's bearing,
+# which the scan sorts by, one for news relayed from beyond the radio's reach).
+one fov360-w1-radio "--fov 360 --width 1 --radio disc:0.3-2.0 --iters 4000 --probe-every 2000" &
+one fov360-w2-relay "--fov 360 --width 2 --relay --radio disc:0.3-2.0 --iters 4000 --probe-every 2000" &
 wait
