@@ -286,7 +286,7 @@ def cores() -> list[str]:
     return out
 
 
-SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets")
+SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets", "fov360-w1-radio", "fov360-w2-relay")
 
 
 def shipped() -> list[str]:
