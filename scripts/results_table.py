@@ -346,8 +346,10 @@ def baselines() -> list[str]:
 
 RANGES = ("2.0", "1.4", "1.0", "0.7", "0.5", "0.35")
 RADIO_ROWS = [("greedy (no messages)", "greedy"), ("engineered, 1 hop", "engineered"),
-              ("engineered flood (relays every angle)", "flood"), ("fov360-w1 (trained without radio)", "fov360-w1"),
-              ("fov360-w1-radio (radio-trained, 1 hop)", "fov360-w1-radio"), ("fov360-w2-relay (relay)", "fov360-w2-relay")]
+              ("engineered flood (relays every angle)", "flood"),
+              ("fov360-w1 (trained without radio)", "fov360-w1"),
+              ("fov360-w1-radio (radio-trained, 1 hop)", "fov360-w1-radio"),
+              ("fov360-w2-relay (relay)", "fov360-w2-relay")]
 
 
 def radio(n: int = 9) -> list[str]:

@@ -378,8 +378,9 @@ def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
     out = []
     for jobs in (1, 2):
         p = tmp_path / f"j{jobs}.json"
-        r = CliRunner().invoke(app, ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "5", "--seed",
-                                     "4", "--radio", "pathloss", "--drop", "0.2", "--jobs", str(jobs), "--json", str(p)])
+        r = CliRunner().invoke(app, ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "5",
+                                     "--seed", "4", "--radio", "pathloss", "--drop", "0.2", "--jobs", str(jobs),
+                                     "--json", str(p)])
         assert r.exit_code == 0, r.output
         out.append(json.loads(p.read_text())["results"])
     assert out[0] == out[1]

@@ -26,7 +26,11 @@ def test_eval_json_then_figures(tmp_path):
              ("width_fov360_w1", ["--model", str(models / "fov360-w1")]),
              ("width_fov180_w2", ["--model", str(models / "fov180-w2")]),
              ("drop_fov360-w1_0", ["--model", str(models / "fov360-w1")]),
-             ("drop_fov360-w1_0.5", ["--model", str(models / "fov360-w1"), "--drop", "0.5"])]
+             ("drop_fov360-w1_0.5", ["--model", str(models / "fov360-w1"), "--drop", "0.5"]),
+             ("radio_greedy", ["--model", "greedy"]),
+             ("radio_flood_0.7", ["--model", "flood", "--radio", "disc:0.7"]),
+             ("radio_fov360-w1_0.7", ["--model", str(models / "fov360-w1"), "--radio", "disc:0.7"]),
+             ("radio_fov360-w1_2.0", ["--model", str(models / "fov360-w1"), "--radio", "disc:2.0"])]
     for name, args in evals:
         r = run(app, ["eval", *args, "--sizes", "2,3", "--games", "2", "--seed", "5",
                       "--json", str(results / f"{name}.json")])
@@ -36,7 +40,9 @@ def test_eval_json_then_figures(tmp_path):
     r = run(app, ["figures", "--results", str(results), "--models", str(models), "--out", str(out)])
     assert r.exit_code == 0, r.output
     names = {p.name for p in out.iterdir()}
+    assert json.loads((results / "radio_flood_0.7.json").read_text())["radio"] == {"model": "disc", "range": 0.7}
     assert {"captures_vs_size.png", "captures_vs_width.png", "captures_vs_drop.png", "training_progress.png",
+            "captures_vs_radio.png",
             "messages_fov360-w1.png", "actions_fov360-w1.png", "messages_fov180-w2.png"} <= names
     assert all((out / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
 

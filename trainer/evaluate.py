@@ -113,7 +113,8 @@ def _play_part(name: str, n: int, seed: int, idx: np.ndarray, fov: int, link, ra
 
 
 def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None,
-             link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1, pool=None, jobs: int = 1) -> list[dict]:
+             link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1, pool=None,
+             jobs: int = 1) -> list[dict]:
     """Per size: the policy's and the expert's captures on the same games; the policy's messages go
     through `link` and `radio` (sim.link, sim.radio, seeded by `seed`; the radio's frames hold `width`
     bytes), the expert's need none. With `pool` (a concurrent.futures executor of k = `jobs` workers), `policy` is

@@ -111,15 +111,17 @@ def plot_drop(results: list[dict], path: Path) -> Path:
 
 
 def plot_radio(results: list[dict], path: Path) -> Path:
-    """Captures / expert against the radio's range, n = 9 and 15 side by side, one line per policy."""
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), sharey=True)
+    """Captures / expert against the radio's range, one panel per team size, one line per policy."""
     lines: dict[str, dict[int, list]] = {}
     for r in results:
         name = r["_file"][len("radio_"):].rsplit("_", 1)[0] if r.get("radio") else "greedy"
         for row in r["results"]:
             R = r["radio"]["range"] if r.get("radio") else None
             lines.setdefault(name, {}).setdefault(row["n"], []).append((R, row["ratio"]))
-    for ax, n in zip(axes, (9, 15), strict=True):
+    sizes = sorted({n for by in lines.values() for n in by})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(4.5 * len(sizes), 3.8), sharey=True, squeeze=False)
+    axes = axes[0]
+    for ax, n in zip(axes, sizes, strict=True):
         for name, by in sorted(lines.items()):
             pts = by.get(n, [])
             if name == "greedy" and pts:
@@ -131,7 +133,7 @@ def plot_radio(results: list[dict], path: Path) -> Path:
         ax.invert_xaxis()
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("captures / expert")
-    axes[1].legend(fontsize=7, loc="lower left")
+    axes[-1].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
