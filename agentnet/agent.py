@@ -31,7 +31,6 @@ import numpy as np
 from agentnet import wire
 from agentnet.link import Inbound, LinkSpec, check_rules
 from sim import radio as radio_model
-from sim.link import link_key
 from sim.radio import BIN, BINS, RadioSpec
 
 log = logging.getLogger("agentnet.agent")
@@ -58,7 +57,6 @@ class Agent:
         self.cli_link = (link or LinkSpec()).validate("--link")
         self.cli_radio = radio.validate("--radio") if radio is not None else None
         self.radio = self.cli_radio  # the ctl snapshot's, when it names one
-        self.radio_keys: tuple | None = None  # (seed, game, n) -> the link keys of every sender into this agent
         self.proto = Protocol()
         self.inbound = Inbound(agent_id, seed, self.cli_link)
         self.live: set[int] = set()  # teammates whose liveliness token is up
@@ -210,8 +208,7 @@ class Agent:
             self._game_start(*start)
         self.state_seq = m["seq"]
         self.proto = proto
-        if radio != self.radio:
-            self.radio, self.radio_keys = radio, None
+        self.radio = radio
         log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
         self.status()
         if self.held_obs is not None and self.held_obs[1].ctl_seq <= self.state_seq:
@@ -306,17 +303,8 @@ class Agent:
             self.drop("malformed", f"obs tick {o.tick}: team positions not finite")
             return
         game, step = self.game_step(o.tick)
-        n, seed = len(phi), self.inbound.seed
-        if self.radio_keys is None or self.radio_keys[0] != (seed, game, n):
-            with np.errstate(over="ignore"):
-                keys = link_key(np.uint64(seed & ((1 << 64) - 1)), np.uint64(game), np.arange(n, dtype=np.uint64),
-                                np.uint64(self.id))
-            r = radio_model.game_range(self.radio, seed, [game])[0] if self.radio.model == "disc" else None
-            self.radio_keys = ((seed, game, n), keys, r)
-        _, keys, r = self.radio_keys
-        self.dist = radio_model.chord(phi[self.id], phi)
-        ok = radio_model.delivers(self.radio, keys, np.uint64(step), self.dist, self.width, r)
-        reach = wire.mask(np.flatnonzero(ok).tolist()) | 1 << self.id
+        self.dist, ok = radio_model.into(self.radio, self.inbound.seed, game, step, self.id, phi, self.width)
+        reach = wire.mask(np.flatnonzero(ok).tolist())
         self.in_range[o.tick] = reach
         box = self.box.get(o.tick, {})
         for s in list(self.expected):

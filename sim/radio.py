@@ -202,8 +202,16 @@ class TeamRadio:
         return self.eye | delivers(self.spec, self.key[rows], np.uint64(step), d, self.width, r)
 
 
-def link_delivers(spec: RadioSpec, seed: int, game: int, step: int, sender: int, receiver: int,
-                  d: float, width: int) -> bool:
-    """One message's fate, as TeamRadio draws it (the runtime's view)."""
-    r = float(game_range(spec, seed, [game])[0]) if spec.model == "disc" else None
-    return bool(delivers(spec, link_key(seed & _M64, game, sender, receiver), step, d, width, r))
+def into(spec: RadioSpec, seed: int, game: int, step: int, receiver: int, phi: np.ndarray, width: int
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """One receiver's view, as TeamRadio draws it (the runtime's): from the team's angles phi (N,) that step,
+    the chord distance to every sender (N,) and whether the radio delivers each one's message (N,) bool,
+    its own included."""
+    d = chord(phi[receiver], phi)
+    with np.errstate(over="ignore"):
+        keys = link_key(np.uint64(seed & _M64), np.uint64(game), np.arange(len(phi), dtype=np.uint64),
+                        np.uint64(receiver))
+    r = game_range(spec, seed, [game])[0] if spec.model == "disc" else None
+    ok = delivers(spec, keys, np.uint64(step), d, width, r)
+    ok[receiver] = True
+    return d, ok

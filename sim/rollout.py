@@ -55,14 +55,13 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     if record:
         traj = {k: [getattr(state, k).copy()] for k in ("phi", "d_alive", "p", "i_alive")}
     live = np.flatnonzero(~state.done)
+    games, n = (np.arange(G) if indices is None else np.asarray(indices)), state.phi.shape[1]
     links = None  # a link that loses nothing needs no masks: every message arrives
     if link is not None and link.drop and not isinstance(policy, str):
-        games = np.arange(G) if indices is None else np.asarray(indices)
-        links = TeamLinks(link, link_seed, games, state.phi.shape[1])
+        links = TeamLinks(link, link_seed, games, n)
     radios = None
     if radio is not None and not isinstance(policy, str):
-        games = np.arange(G) if indices is None else np.asarray(indices)
-        radios = TeamRadio(radio, link_seed, games, state.phi.shape[1], width)
+        radios = TeamRadio(radio, link_seed, games, n, width)
     memory: dict = {}
     for t in range(int(round(max_time / dt))):
         if live.size == 0:

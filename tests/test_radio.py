@@ -16,8 +16,7 @@ from agentnet.launcher import launch
 from agentnet.model import load_model
 from agentnet.scenario import ScenarioError, parse
 from sim.baselines import engineered, flood
-from sim.link import link_key
-from sim.radio import RadioSpec, TeamRadio, chord, link_delivers, packet_error, rx_power_dbm
+from sim.radio import RadioSpec, TeamRadio, chord, into, packet_error, rx_power_dbm
 from sim.radio import parse as radio_parse
 from sim.rollout import rollout
 from trainer.cli import app as trainer_app
@@ -88,9 +87,14 @@ def test_radio_draws_are_seeded_and_per_message():
     np.testing.assert_array_equal(a.heard(3, phi[rows], rows), a.heard(3, phi)[rows])  # a subset of the games
     d = chord(phi[:, :, None], phi[:, None, :])
     full = a.heard(3, phi)
-    for g, r, s in ((0, 1, 2), (5, 4, 0), (19, 2, 5), (7, 3, 1)):  # the runtime's one-message view
-        assert link_delivers(PATHLOSS, 11, g, 3, s, r, float(d[g, r, s]), 1) == full[g, r, s]
-    assert isinstance(link_key(11, 0, 1, 2), int)
+    for g, r in ((0, 1), (5, 4), (19, 2), (7, 3)):  # the runtime's one-receiver view
+        dist, ok = into(PATHLOSS, 11, g, 3, r, phi[g], 1)
+        np.testing.assert_allclose(dist, d[g, r])
+        np.testing.assert_array_equal(ok, full[g, r])
+    spread = radio_parse("disc:0.3-2.0")
+    for g in (0, 3, 11):
+        np.testing.assert_array_equal(into(spread, 11, g, 3, 2, phi[g], 1)[1],
+                                      TeamRadio(spread, 11, np.arange(20), 6, 1).heard(3, phi)[g, 2])
 
 
 @pytest.mark.parametrize("spec, says", [

@@ -374,14 +374,18 @@ def test_train_command_stops_resumes_and_refuses_another_config(tmp_path):
 
 def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
     """trainer eval --jobs 2 (spawned workers, every other game each) gives the per-game results of one process,
-    for a relay model under a radio with lossy links."""
+    for a relay model under a radio with lossy links. Run as its own process, as users run it: a spawned pool
+    leaves multiprocessing's resource tracker running until its parent exits."""
+    import subprocess
+    import sys
+
     out = []
     for jobs in (1, 2):
         p = tmp_path / f"j{jobs}.json"
-        r = CliRunner().invoke(app, ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "5",
-                                     "--seed", "4", "--radio", "pathloss", "--drop", "0.2", "--jobs", str(jobs),
-                                     "--json", str(p)])
-        assert r.exit_code == 0, r.output
+        r = subprocess.run([sys.executable, "-m", "trainer.cli", "eval", "--model", str(tiny_relay), "--sizes", "3,5",
+                            "--games", "5", "--seed", "4", "--radio", "pathloss", "--drop", "0.2", "--jobs", str(jobs),
+                            "--json", str(p)], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
         out.append(json.loads(p.read_text())["results"])
     assert out[0] == out[1]
     r = CliRunner().invoke(app, ["eval", "--model", "greedy", "--jobs", "0"])

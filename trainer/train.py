@@ -10,6 +10,7 @@ runtime draw them: a pure function of the seed, the state's place in the step, t
 
 from __future__ import annotations
 
+import functools
 import json
 import shlex
 import sys
@@ -23,8 +24,7 @@ import torch.nn.functional as F
 
 from sim.game import initial_states
 from sim.link import LinkSpec, TeamLinks
-from sim.radio import TeamRadio
-from sim.radio import parse as radio_parse
+from sim.radio import TeamRadio, parse
 from sim.rollout import play
 from trainer.data import Pool, label, random_states, size_weights, visited
 from trainer.evaluate import team_policy
@@ -91,6 +91,9 @@ def links(cfg: TrainConfig, it: int, group: int, B: int, N: int) -> torch.Tensor
         return None
     games = np.arange(B) + group * B
     return torch.from_numpy(TeamLinks(LinkSpec(drop=cfg.comm_dropout), cfg.seed, games, N).heard(it))
+
+
+radio_parse = functools.lru_cache(parse)  # the training loop asks for the same radio at every step
 
 
 def delivered(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> torch.Tensor | None:
