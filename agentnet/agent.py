@@ -34,6 +34,7 @@ from sim import radio as radio_model
 from sim.radio import BIN, BINS, RadioSpec
 
 log = logging.getLogger("agentnet.agent")
+READ, READ_OLDER, DROPPED, LATE, RADIO, MISSED = range(6)  # wire.INBOX codes
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
 
 
@@ -70,6 +71,7 @@ class Agent:
         # Through a router, a re-declared subscriber is in place before the simulator sees the game-start
         # acknowledgement that follows it; between peers it would race the teammates' first messages.
         self.unsubscribe_out = unsubscribe_out
+        self.recording = False  # the ctl snapshot says the run is recorded: actions carry wire.Rec
         self._new_run()
 
     def _new_run(self) -> None:
@@ -82,11 +84,13 @@ class Agent:
         self.box: dict[int, dict[int, bytes]] = {}  # tick -> sender -> message (pruning touches a few ticks)
         self.starts: list[tuple[int, int]] = []  # (first tick, game index) of the latest games, newest last
         self.inbound.clear()
-        self.lost: dict[int, set[int]] = {}  # tick -> senders whose message the link dropped or made late
+        self.lost: dict[int, dict[int, int]] = {}  # tick -> sender whose message was lost -> why (wire.INBOX code)
         self.in_range: dict[int, int] = {}  # tick -> bit mask of the senders the radio reaches this agent from
         self.dist: np.ndarray | None = None  # chord distance to every defender this tick (with a radio)
         self.bins = np.zeros((2, BINS), np.int64)  # awaited and read teammate messages, by distance
         self.before: tuple[int, list[bytes]] = (-1, [])  # (tick, the messages mu read then): a relay's psi input
+        self.rec_seq = 0  # records sent this run (a recorded run)
+        self.inbox = b""  # a recorded run: the last tick's wire.INBOX code per sender
         self.held_obs: tuple | None = None  # (give up at, obs) waiting for the ctl snapshot it names
         self.next_obs: wire.Obs | None = None  # an observation for the container to take
         self.want_msgs = True  # a consumed defender stops hearing msg/* until the next game
@@ -203,6 +207,11 @@ class Agent:
             self._new_run()
         else:
             self.inbound.configure(base, rules, seed)
+        self.recording = m.get("record") is True
+        if self.recording and self.inbound.log is None:
+            self.inbound.log = []
+        elif not self.recording:
+            self.inbound.log = None
         start = m.get("game_start")
         if isinstance(start, list) and len(start) == 2:
             self._game_start(*start)
@@ -232,7 +241,11 @@ class Agent:
             t = np.asarray(self.tick_times) * 1000
             info["compute_ms_p50"] = float(np.percentile(t, 50))
             info["compute_ms_p99"] = float(np.percentile(t, 99))
-        self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(), info)))
+        rec = None
+        if self.recording:  # the decisions since the last action go with the counters that include them
+            rec = self._rec(b"", b"")
+            info["rec_seq"] = rec.seq
+        self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(), info, rec)))
 
     # Observations -----------------------------------------------------------------------------------
 
@@ -309,7 +322,7 @@ class Agent:
         box = self.box.get(o.tick, {})
         for s in list(self.expected):
             if not reach >> s & 1:
-                self.lost.setdefault(o.tick, set()).add(s)
+                self.lost.setdefault(o.tick, {})[s] = RADIO
                 if s in box:
                     del box[s]
                     self.drop("radio", f"msg from {s} tick {o.tick} (out of reach)")
@@ -347,15 +360,15 @@ class Agent:
         now = self.inbound.offer(s, game, step, tick, m, arrived)
         if now is None:
             self.drop("link_drop", f"msg from {s} tick {tick}")
-            self._lose(s, tick)
+            self._lose(s, tick, DROPPED)
             return
         for _ in range(now):
             self._deliver(s, tick, m)
         if self.inbound.pending and self.proto.mode == "lockstep" and tick == self.tick and self.obs is not None:
             self._late_pending(time.monotonic())
 
-    def _lose(self, s: int, tick: int) -> None:
-        self.lost.setdefault(tick, set()).add(s)
+    def _lose(self, s: int, tick: int, why: int) -> None:
+        self.lost.setdefault(tick, {})[s] = why
         if tick == self.tick:
             self.waiting.discard(s)
 
@@ -363,7 +376,7 @@ class Agent:
         reach = self.in_range.get(tick)
         if reach is not None and not reach >> s & 1:  # the radio's verdict on that tick is known: out of reach
             self.drop("radio", f"msg from {s} tick {tick} (out of reach)")
-            self._lose(s, tick)
+            self._lose(s, tick, RADIO)
             return
         box = self.box.get(tick)
         if box is not None and s in box:
@@ -386,7 +399,7 @@ class Agent:
         """Lockstep: a delayed copy due after this tick's deadline will be late; count it now."""
         for s in self.inbound.late(self.tick, self.deadline):
             self.drop("late", f"msg from {s} tick {self.tick} (due after the deadline)")
-            self._lose(s, self.tick)
+            self._lose(s, self.tick, LATE)
 
     def next_timer(self) -> float:
         t = self.inbound.next_due()
@@ -427,20 +440,26 @@ class Agent:
         """The messages mu reads this tick: in id order, the agent's own at its place, as the team network
         sums them."""
         out = []
-        lost = self.lost.get(self.tick, ())
+        lost = self.lost.get(self.tick, {})
         box = self.box.get(self.tick, {})
-        for s in sorted(self.expected | {self.id}):
+        senders = sorted(self.expected | {self.id})
+        codes = bytearray(b"\xff" * (senders[-1] + 1)) if self.recording else None  # -1: not awaited
+        for s in senders:
             m = self.own_msg if s == self.id else self._heard(s, box)
             if m is not None:
                 out.append(m)
             elif s not in lost:
                 self.drop("missed", f"msg from {s} tick {self.tick}: deadline")
+            if codes is not None and s != self.id:
+                codes[s] = (READ if s in box else READ_OLDER) if m is not None else lost.get(s, MISSED)
             if self.dist is not None and s != self.id and s < len(self.dist):
                 k = min(int(self.dist[s] / BIN), BINS - 1)
                 self.bins[0, k] += 1
                 self.bins[1, k] += m is not None
         self.delivered += len(out) - 1
         self.before = (self.tick, out)
+        if codes is not None:
+            self.inbox = bytes(codes)
         return out
 
     def heard_before(self) -> list[bytes]:
@@ -451,9 +470,22 @@ class Agent:
             return []
         return msgs
 
+    def _rec(self, message: bytes, inbox: bytes) -> wire.Rec:
+        """A recorded run: this record, with the links' decisions since the last one (at most MAX_DECISIONS;
+        the rest go with the next)."""
+        log = self.inbound.log
+        take, self.inbound.log = log[:wire.MAX_DECISIONS], log[wire.MAX_DECISIONS:]
+        flat: list[int] = []
+        for s, tick, copies in take:
+            us = [round(d * 1e6) for d in copies[:2]]
+            flat += [s, tick, len(copies), *us, *[-1] * (2 - len(us))]
+        self.rec_seq += 1
+        return wire.Rec(str(self.facts.get("process", "")), self.rec_seq, message, inbox, flat)
+
     def act(self, action: int) -> None:
         """mu's action for the tick being played: queue it for act/<id>."""
-        self.outbox.append(("act", wire.pack_act(self.tick, action, self.peers_mask())))
+        rec = self._rec(self.own_msg, self.inbox) if self.recording else None
+        self.outbox.append(("act", wire.pack_act(self.tick, action, self.peers_mask(), None, rec)))
         self.acted += 1
         self.obs = None
         self.waiting = set()

@@ -54,6 +54,9 @@ ReorderMs = Annotated[float, typer.Option("--reorder-ms", rich_help_panel="Link 
 Radio = Annotated[str | None, typer.Option(
     "--radio", help="a radio between teammates: disc:R (delivered within chord distance R, e.g. disc:0.7), "
     "disc:LO-HI (a range per game) or pathloss[:name=value,...] (docs/radio.md)", rich_help_panel="Link emulation")]
+Record = Annotated[Path | None, typer.Option(
+    "--record", help="record the run as a rosbag2 (MCAP) in this new folder, one bag per sweep value: poses, each "
+    "agent's messages and link decisions, actions, events (docs/recording.md); `agentnet replay DIR` draws it")]
 
 
 def _radio(text: str | None):
@@ -187,7 +190,7 @@ def sim(
     max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
     drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
     jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
-    radio: Radio = None,
+    radio: Radio = None, record: Record = None,
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
     multicast: Multicast = None, log_level: LogLevel = "info",
 ) -> None:
@@ -205,11 +208,18 @@ def sim(
     cfg = SimConfig(team=team, n=n, games=games, seed=seed, fov=fov, first_index=first_index,
                     mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
                     start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
-                    max_age=max_age, max_steps=max_steps, link=link.to_dict(), record=traj is not None)
+                    max_age=max_age, max_steps=max_steps, link=link.to_dict(), record=traj is not None,
+                    bag=str(record) if record else None)
     if (spec := _radio(radio)) is not None:
         cfg.radio = spec.to_dict()
     try:
         cfg.validate()
+        if record is not None:
+            from agentnet.launcher import check_bags
+
+            check_bags(record)
+            if record.exists():
+                record.rmdir()
     except ValueError as e:
         _fail(str(e))
     with open_session(zopts) as z:
@@ -247,7 +257,8 @@ def _progress_bar():
 
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
-            log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None) -> dict:
+            log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None,
+            bags: Path | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -275,7 +286,7 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     try:
         with bar:
             return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb,
-                          on_start=started, secure=secure)
+                          on_start=started, secure=secure, bags=bags)
     except (ModelError, ValueError) as e:
         _fail(str(e))
     except Interrupted as e:
@@ -309,6 +320,7 @@ def launch(
                                                 "mutual authentication, user/password and per-agent access control",
                                                 rich_help_panel="Zenoh")] = None,
     radio: Radio = None,
+    record: Record = None,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
@@ -319,7 +331,8 @@ def launch(
     """
     _logging(log_level)
     zopts = _zopts(connect, None, zenoh_config, None, None)
-    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio)
+    rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio,
+                  bags=record)
     if traj is not None:
         import numpy as np
 
@@ -340,6 +353,7 @@ def demo(
     games: Annotated[int | None, typer.Option("--games", min=1, help="games per link condition (default: the "
                                               "demo scenario's 5); fewer for a quicker look")] = None,
     log_level: LogLevel = "warning",
+    record: Record = None,
 ) -> None:
     """The main job: the shipped model as 7 agent processes, clean links vs 30% drop.
 
@@ -358,7 +372,7 @@ def demo(
     if note:
         typer.echo(f"note: {note}", err=True)
     rep = _launch(DEMO_SCENARIO, str(path), _zopts(None, None, None, None, None), [], None, True, log_level,
-                  games=games)
+                  games=games, bags=record)
     typer.echo(table(rep))
     import numpy as np
 
@@ -373,6 +387,35 @@ def demo(
         r.pop("traj")
     _write_json(out / "demo.json", rep)
     typer.echo(f"wall time {rep['wall_s']:.1f} s; agent logs: {rep['logs']}", err=True)
+
+
+@app.command()
+def replay(
+    path: Annotated[Path, typer.Argument(help="a bag recorded with --record, or a folder of them (a sweep)")],
+    game: Annotated[int, typer.Option("--game", min=0, help="which game to draw (0: the run's first)")] = 0,
+    out: Annotated[Path, typer.Option("--out", help="picture to write")] = Path("out/replay.png"),
+) -> None:
+    """Rebuild a recorded run from its bag alone: print each game's captures and breaches, and draw one
+    game as `agentnet demo` does (one panel per bag, side by side for a recorded sweep).
+
+    e.g. agentnet launch scenarios/demo.toml --record out/demo-bag && agentnet replay out/demo-bag
+    """
+    from agentnet.replay import BagError, bags_in, picture, read_bag
+
+    try:
+        bags = [(b.name, read_bag(b)) for b in bags_in(path)]
+    except BagError as e:
+        _fail(str(e))
+    for name, b in bags:
+        typer.echo(f"{name}: team {b['team']}, {len(b['ticks'])} steps, {b['messages']} messages")
+        typer.echo(f"{'game':>5} {'index':>6} {'captures':>9} {'breaches':>9} {'steps':>6} {'expert':>7}")
+        for g in b["games"]:
+            typer.echo(f"{g['game']:>5} {g['index']:>6} {g['captures']:>9} {g['breaches']:>9} {g['steps']:>6} "
+                       f"{'-' if g['expert'] is None else g['expert']:>7}" + ("" if g["complete"] else "  cut short"))
+    try:
+        typer.echo(f"picture: {picture(bags, out, game)}")
+    except BagError as e:
+        _fail(str(e))
 
 
 @app.command()

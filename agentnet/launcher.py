@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -210,17 +211,36 @@ def secured(sc: Scenario, folder: Path, zopts: ZenohOptions) -> tuple[str, dict[
     return m["team"], {r: secure.config_path(folder, r) for r in secure.roles(m["agents"])}
 
 
+def bag_path(bags: Path, field: str | None, value) -> Path:
+    """Where one run's bag goes: `bags` itself, or bags/<field>-<value> for a point of a sweep."""
+    if field is None:
+        return bags
+    return bags / re.sub(r"[^A-Za-z0-9._-]", "_", f"{field}-{value}")
+
+
+def check_bags(bags: Path) -> None:
+    """A recording never overwrites: the folder must be new, or empty (ValueError otherwise)."""
+    if bags.exists() and (not bags.is_dir() or any(bags.iterdir())):
+        raise ValueError(f"--record {bags}: the folder exists and is not empty; a recording never overwrites one")
+
+
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
-           on_start=None, secure: Path | None = None) -> dict:
+           on_start=None, secure: Path | None = None, bags: Path | None = None) -> dict:
     """Run a scenario to the end and return its report: the results dict of docs/design.md, section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
     `on_start(team, logs)` is called once the router is up. `secure`: a folder made by `agentnet secure
-    init`: every link is TLS with the role's certificate and password, and the router enforces the ACL."""
+    init`: every link is TLS with the role's certificate and password, and the router enforces the ACL.
+    `bags`: record each run as a rosbag2 there (agentnet/record.py): `bags` itself for one run, bags/<field>-<value>
+    for each point of a sweep."""
     from agentnet.simulator import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
     model = load_model(sc.model)  # a missing or broken model fails here, before anything starts
+    if bags is not None:
+        check_bags(Path(bags))
+        if sc.sweep_field is None and Path(bags).exists():
+            Path(bags).rmdir()  # empty: the bag is made there
     fov = sc.fov or model.fov
     team = sc.team or f"{sc.name}-{os.getpid()}"
     own_ep = free_tcp_endpoint()
@@ -271,17 +291,19 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                     procs.start(k)
             points = sc.points()
             for j, (fld, value, link, radio) in enumerate(points):
+                bag = None if bags is None else bag_path(Path(bags), fld, value)
                 cfg = SimConfig(**{**play_of(sc), "fov": fov}, team=team, link=link.to_dict(), links=sc.links,
                                 radio=radio.to_dict() if radio else {},
                                 expect=sc.agents, record=record, shutdown=j == len(points) - 1,
-                                run_id=f"{team}-{j}")
+                                run_id=f"{team}-{j}", bag=str(bag) if bag else None)
                 def prog(d: int, g: int, j: int = j) -> None:  # after each game, before any shutdown
                     for key, mb in procs.rss_mb().items():
                         rss[key] = max(rss.get(key, 0.0), mb)
                     if progress is not None:
                         progress(j, len(points), d, g)
 
-                res = SimService(z, cfg, on_step=faults, progress=prog).run()
+                meta = {"scenario": sc.to_dict(), "manifest": model.manifest}
+                res = SimService(z, cfg, on_step=faults, progress=prog, meta=meta).run()
                 if fld is not None:
                     res["sweep_point"] = {fld: value}
                 runs.append(res)

@@ -100,6 +100,7 @@ class Inbound:
         self.links: dict[int, Link] = {}
         self.pending: list = []  # heap of (due, n, sender, tick, message): delayed copies
         self.order = itertools.count()  # n: ties in the heap go in arrival order
+        self.log: list | None = None  # a recorded run: (sender, tick, copies' delays) of every offer, in order
 
     def configure(self, base: LinkSpec, rules: list[dict], seed: int | None = None) -> None:
         """New settings; existing links keep their counters (a mid-run change)."""
@@ -120,6 +121,8 @@ class Inbound:
         """sender's message of `tick` (step `step` of game index `game`) arrives at `arrived` (monotonic s):
         None when its link loses it, else how many copies arrive now (the rest wait for `due`)."""
         copies = self.link(sender).offer(game, step)
+        if self.log is not None:
+            self.log.append((sender, tick, copies))
         if not copies:
             return None
         now = 0

@@ -16,12 +16,14 @@ the session (agentnet.zconf), so the service itself has no network settings.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -52,6 +54,7 @@ class SimConfig(Play):
     radio: dict = field(default_factory=dict)  # the agents' radio (sim.radio.RadioSpec fields); empty: none
     expect: list[int] | None = None  # agents to wait for before the first game (default 0..n-1)
     record: bool = False  # keep the trajectory (phi, d_alive, p, i_alive) for plots
+    bag: str | None = None  # record the run as a rosbag2 (MCAP) in this new folder (agentnet/record.py)
     shutdown: bool = True  # tell the agents to exit at the end
     run_id: str | None = None
 
@@ -74,9 +77,11 @@ class SimService:
 
     def __init__(self, session: zenoh.Session, cfg: SimConfig,
                  on_step: Callable[[SimService, int, int], None] | None = None,
-                 progress: Callable[[int, int], None] | None = None):
+                 progress: Callable[[int, int], None] | None = None, meta: dict | None = None):
         self.z = session
         self.cfg = cfg.validate()
+        self.meta = meta  # for a recorded run: {"scenario": ..., "manifest": ...}, written once at the start
+        self.bag = None  # the Recorder of a recorded run
         self.keys = wire.Keys(cfg.team)
         self.on_step = on_step  # called before each step's observations: (service, game, step)
         self.progress = progress  # called after each game: (games done, games)
@@ -88,6 +93,7 @@ class SimService:
         self.synced: dict[int, str] = {}  # live agent -> run id of the snapshot it acknowledged
         self.game_ack: dict[int, int] = {}  # agent -> last game start it acknowledged
         self.reports: dict[int, dict] = {}  # agent -> latest report (counters of this run)
+        self.earlier: list[dict] = []  # the last report of each agent process that a restart replaced
         self.acts: dict[int, int] = {}
         self.awaited: set[int] = set()
         self.tick = -1
@@ -118,6 +124,8 @@ class SimService:
             with self.cv:
                 self.drops[e.reason] += 1
             return
+        if a.rec is not None and self.bag is not None:
+            self.bag.rec(i, a.tick, a.action, a.rec)
         with self.cv:
             if self.peers.get(i) != a.peers:
                 self.peers[i] = a.peers
@@ -126,7 +134,12 @@ class SimService:
                 run = a.info.get("run")
                 if "sent" in a.info:  # a report
                     if run == self.run_id:
+                        old = self.reports.get(i)
+                        if old is not None and old.get("process") != a.info.get("process"):
+                            self.earlier.append({"agent": i, **old})  # a restarted agent counts from 0 again
                         self.reports[i] = a.info
+                        if self.bag is not None:
+                            self.bag.report(i, a.tick, a.info)
                 else:  # a status: model facts, or a game start acknowledged
                     if "model" in a.info:
                         self.info[i] = a.info
@@ -162,8 +175,11 @@ class SimService:
                 self.awaited.discard(i)
                 self.synced.pop(i, None)
             if not self.over:  # the leaves after the shutdown are no news
-                self.events.append({"agent": i, "event": "join" if up else "leave", "tick": self.tick,
-                                    "game": self.game, "step": self.game_step})
+                ev = {"agent": i, "event": "join" if up else "leave", "tick": self.tick, "game": self.game,
+                      "step": self.game_step}
+                self.events.append(ev)
+                if self.bag is not None:
+                    self.bag.event(ev, self.tick)
             self.cv.notify_all()
         log.info("agent %d %s (tick %d)", i, "joined" if up else "left", self.tick)
 
@@ -181,7 +197,7 @@ class SimService:
         self.ctl_seq = self._ctl("state", run=self.run_id, mode=c.mode, comm_deadline_ms=c.comm_deadline_ms,
                                  max_age=c.max_age, link=self.link, links=self.links,
                                  link_seed=c.seed if c.link_seed is None else c.link_seed,
-                                 game_start=self.game_start, radio=c.radio)
+                                 game_start=self.game_start, radio=c.radio, record=self.bag is not None)
 
     def set_links(self, link: dict | None = None, links: list | None = None) -> None:
         """Change the agents' link settings from the next tick on (a fault)."""
@@ -194,6 +210,8 @@ class SimService:
     def record_fault(self, fault: dict) -> None:
         self.faults.append({**fault, "applied_tick": self.tick + 1, "applied_game": self.game,
                             "applied_step": self.game_step})
+        if self.bag is not None:
+            self.bag.event({"event": "fault", **self.faults[-1]}, self.tick + 1)
 
     def _ready(self, ids: set[int]) -> bool:
         """All `ids` alive with the current snapshot, and every live agent hears every other."""
@@ -227,11 +245,22 @@ class SimService:
         subs = [self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
                 self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True)]
         pubs = [self.z.declare_publisher(k.obs(i), express=True, congestion_control=BLOCK) for i in range(c.n)]
+        if c.bag:
+            from agentnet.record import Recorder
+
+            self.bag = Recorder(Path(c.bag), c.team, c.n, realtime=c.mode == "realtime")
         try:
-            return self._run(pubs)
+            out = self._run(pubs)
         finally:
             for s in subs + pubs:
                 s.undeclare()
+            if self.bag is not None:
+                bag = self.bag.close()
+        if self.bag is not None:
+            if bag["error"]:
+                log.error("the recording in %s stopped early: %s", bag["path"], bag["error"])
+            out["bag"] = bag
+        return out
 
     def _run(self, pubs) -> dict:
         c = self.cfg
@@ -247,6 +276,9 @@ class SimService:
             self.events.append({"event": "start_timeout", "missing": missing, "unsynced": unsynced})
         startup_s = time.monotonic() - t_start
         indices = list(range(c.first_index, c.first_index + c.games))
+        if self.bag is not None:
+            meta = self.meta or {"scenario": None, "manifest": _manifest(self.info)}
+            self.bag.meta({"config": asdict(c), "scenario": meta.get("scenario")}, meta.get("manifest"))
         per_game, lat, traj = [], [], []
         steps_total, play_s, fault_s, cpu_s = 0, 0.0, 0.0, 0.0
         max_steps = c.max_steps
@@ -256,6 +288,8 @@ class SimService:
             # The links key a message by (game index, step), so agents learn which tick is the game's first.
             self.game_start = [self.tick + 1, index]
             self._ctl("start", game=g, index=index, n=c.n, tick=self.tick + 1)
+            if self.bag is not None:
+                self.bag.event({"event": "game_start", "game": g, "index": index}, self.tick + 1)
             self._wait_start(g)
             self.rt_next = None
             frames = [self._frame(state)] if c.record else None
@@ -278,6 +312,9 @@ class SimService:
             steps_total += steps
             per_game.append({"index": index, "policy": int(state.captures[0]), "breaches": int(state.breaches[0]),
                              "steps": steps})
+            if self.bag is not None:
+                self.bag.final(self.tick, g, index, steps, state.phi[0], state.d_alive[0], state.p[0],
+                               state.i_alive[0], {k: per_game[-1][k] for k in ("policy", "breaches", "steps")})
             if c.record:
                 traj.append(frames)
             self._ctl("end", game=g)
@@ -290,11 +327,13 @@ class SimService:
         expert = rollout(c.n, c.seed, indices=indices, policy="expert", max_time=c.max_steps * DT).captures
         for pg, e in zip(per_game, expert, strict=True):
             pg["expert"] = int(e)
+        if self.bag is not None:
+            self.bag.event({"event": "run_end", "per_game": per_game}, self.tick)
         out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
         out["fault_wait_s"] = round(fault_s, 3)
         # cpu_s is the hosting process's: count each process once (agents in one container share it)
         per_proc: dict[str, float] = {}
-        for i, r in self.reports.items():
+        for i, r in [*self.reports.items(), *((r["agent"], r) for r in self.earlier)]:
             p = str(r.get("process", f"agent {i}"))
             per_proc[p] = max(per_proc.get(p, 0.0), float(r.get("cpu_s", 0.0)))
         agents_cpu = sum(per_proc.values())
@@ -333,6 +372,9 @@ class SimService:
             self.acts = {}
             self.awaited = set(in_play.tolist()) & self.alive
         tick = self.tick
+        if self.bag is not None:
+            self.bag.tick(tick, self.game, self.game_start[1], self.game_step, state.phi[0], state.d_alive[0],
+                          state.p[0], state.i_alive[0])
         if c.mode == "realtime":  # a fixed schedule: tick k goes out at start + k / rate, whatever the agents do
             period, now = 1.0 / c.rate_hz, time.monotonic()
             if self.rt_next is None or now > self.rt_next + period:
@@ -369,10 +411,15 @@ class SimService:
         for i, v in acts.items():
             a[0, i] = v
         before = state.d_alive[0].copy()
+        i_before, caps, brs = state.i_alive[0].copy(), int(state.captures[0]), int(state.breaches[0])
         step(state, a)
         out = np.flatnonzero(before & ~state.d_alive[0])
         if out.size:
             self._ctl("out", ids=out.tolist(), tick=tick)
+        if self.bag is not None:
+            self.bag.stepped(tick, acts, sorted(missing), out.tolist(),
+                             np.flatnonzero(i_before & ~state.i_alive[0]).tolist(), int(state.captures[0]) - caps,
+                             int(state.breaches[0]) - brs, self.game, self.game_step, before)
         return latency
 
     def _collect_reports(self, timeout: float = 2.0) -> None:
@@ -390,13 +437,13 @@ class SimService:
         tot = Counter()
         with self.cv:  # a late action may still be counted on zenoh's thread
             drops = Counter(self.drops)
-        for r in reps.values():
+        for r in [*reps.values(), *self.earlier]:
             for key in ("sent", "sent_bytes", "delivered", "link_offered", "link_dropped", "link_duplicated"):
                 tot[key] += int(r.get(key, 0))
             tot["link_expected_drops"] += float(r.get("link_expected_drops", 0.0))
             drops.update({k: int(v) for k, v in r.get("drops", {}).items()})
         bins = np.zeros((2, BINS), np.int64)  # expected, delivered teammate messages by distance
-        for r in reps.values():
+        for r in [*reps.values(), *self.earlier]:
             rb = r.get("radio_bins")
             if isinstance(rb, dict):
                 for j, key in enumerate(("expected", "delivered")):
@@ -458,8 +505,21 @@ class SimService:
             "faults": self.faults,
             "events": self.events,
             "agents": {str(i): reps[i] for i in sorted(reps)},
+            # a restarted agent's earlier process: its last report (the totals above include it)
+            "earlier_agents": self.earlier,
             "processes": _processes(self.info, reps),
         }
+
+
+def _manifest(info: dict[int, dict]) -> dict | None:
+    """The manifest of the model the agents said they run, when this machine can read it; else their facts."""
+    facts = next(iter(info.values()), None)
+    if facts is None:
+        return None
+    try:
+        return json.loads((Path(str(facts.get("model"))) / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return {k: facts.get(k) for k in ("model", "width", "fov")}
 
 
 def _processes(info: dict[int, dict], reports: dict[int, dict]) -> dict[str, list[int]]:

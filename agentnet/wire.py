@@ -6,6 +6,7 @@ All keys live under agentnet/<team>/:
     obs/<id>    sim -> agent   [tick, game, alive, roster, ctl_seq, own, intr, team]
     msg/<id>    agent -> team  [tick, message]                  message: the w bytes of psi, unpadded
     act/<id>    agent -> sim   [tick, action, peers] or [tick, None, peers, info]   (status / report)
+                               ... + [rec] when the run is recorded: what this agent's links decided
     ctl         sim -> all     {"type": ..., "seq": ...}         state, start, out, end, shutdown
     alive/<id>  liveliness token of agent <id>
 
@@ -33,7 +34,7 @@ MAX_WIDTH = 7
 MAX_INTRUDERS = 64
 MAX_MSG_BYTES = 32  # a msg/<id> payload: w + a few bytes of framing
 MAX_OBS_BYTES = 64 + 8 * (MAX_INTRUDERS + 1) + 4 * MAX_AGENTS
-MAX_ACT_BYTES = 4096  # reports carry a small stats map
+MAX_ACT_BYTES = 8192  # reports carry a small stats map; a recorded run's actions carry their link decisions
 MAX_CTL_BYTES = 65536
 ACTIONS = (-1, 0, 1)
 
@@ -122,12 +123,12 @@ def parse_ids(spec: str) -> list[int]:
     return sorted(out)
 
 
-def _unpack(payload: bytes, limit: int):
+def _unpack(payload: bytes, limit: int, max_array: int = 256):
     if len(payload) > limit:
         raise WireError("oversized", f"{len(payload)} bytes > {limit}")
     try:
         return msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=limit, max_str_len=limit,
-                               max_array_len=256, max_map_len=256, max_ext_len=0)
+                               max_array_len=max_array, max_map_len=256, max_ext_len=0)
     except Exception as e:  # msgpack raises several types on garbage
         raise WireError("malformed", type(e).__name__) from None
 
@@ -211,22 +212,59 @@ class Act(NamedTuple):
     action: int | None  # None: a status or a report, not an action
     peers: int  # bit mask of the teammates this agent hears alive
     info: dict | None  # status: model facts; report: counters
+    rec: Rec | None = None  # a recorded run: the link decisions since the last one
 
 
-def pack_act(tick: int, action: int | None, peers: int, info: dict | None = None) -> bytes:
-    return msgpack.packb([tick, action, peers] if info is None else [tick, action, peers, info])
+class Rec(NamedTuple):
+    """What one agent's links decided since its last record (agentnet/record.py writes it to the bag).
+
+    `inbox` has one code per sender id (INBOX codes) for the tick just acted on; empty in a report.
+    `decisions` is flat, five ints per message the emulated links decided on, in order:
+    sender, the message's tick, copies (0 = dropped, 2 = duplicated), delay of each copy in µs (-1: none).
+    """
+
+    process: str  # host:pid, so a restarted agent's records are told from its earlier life's
+    seq: int  # counts this process's records of the run; a report names the last one it covers
+    message: bytes  # the w bytes psi said this tick (empty in a report)
+    inbox: bytes  # int8 per sender id
+    decisions: list[int]
+
+
+INBOX = {-1: "not awaited", 0: "read", 1: "read, older tick", 2: "dropped by the link", 3: "late",
+         4: "out of radio range", 5: "missed: nothing by the deadline"}
+DECISION_FIELDS = ("sender", "tick", "copies", "delay_us", "delay2_us")
+MAX_DECISIONS = 200  # per record; more wait for the next one
+
+
+def pack_act(tick: int, action: int | None, peers: int, info: dict | None = None, rec: Rec | None = None) -> bytes:
+    m = [tick, action, peers] if info is None and rec is None else [tick, action, peers, info]
+    if rec is not None:
+        m.append(list(rec))
+    return msgpack.packb(m)
+
+
+def _rec(r) -> Rec:
+    if not (type(r) is list and len(r) == 5 and type(r[0]) is str and len(r[0]) <= 256 and _is_int(r[1])
+            and r[1] >= 0 and type(r[2]) is bytes and len(r[2]) <= MAX_WIDTH and type(r[3]) is bytes
+            and len(r[3]) <= MAX_AGENTS and type(r[4]) is list and len(r[4]) % 5 == 0
+            and len(r[4]) <= 5 * MAX_DECISIONS
+            and all(_is_int(x) and -1 <= x < 1 << 62 for x in r[4])):
+        raise WireError("malformed", "act record fields")
+    if any(c not in INBOX for c in memoryview(r[3]).cast("b")):
+        raise WireError("malformed", "act record inbox code")
+    return Rec(*r)
 
 
 def unpack_act(payload: bytes) -> Act:
-    m = _unpack(payload, MAX_ACT_BYTES)
-    if type(m) is not list or len(m) not in (3, 4):
-        raise WireError("malformed", "act is not [tick, action, peers(, info)]")
+    m = _unpack(payload, MAX_ACT_BYTES, 5 * MAX_DECISIONS)
+    if type(m) is not list or len(m) not in (3, 4, 5):
+        raise WireError("malformed", "act is not [tick, action, peers(, info(, rec))]")
     tick, action, peers = m[0], m[1], m[2]
-    info = m[3] if len(m) == 4 else None
+    info = m[3] if len(m) >= 4 else None
     if not (_is_int(tick) and tick >= -1 and (action is None or (_is_int(action) and action in ACTIONS))
             and _is_int(peers) and 0 <= peers < 1 << MAX_AGENTS and (info is None or type(info) is dict)):
         raise WireError("malformed", "act fields")
-    return Act(tick, action, peers, info)
+    return Act(tick, action, peers, info, _rec(m[4]) if len(m) == 5 else None)
 
 
 # ctl ------------------------------------------------------------------------------------------------

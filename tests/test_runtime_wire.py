@@ -50,7 +50,7 @@ def test_obs_round_trip_and_checks():
 
 
 def test_act_and_ctl():
-    assert wire.unpack_act(wire.pack_act(3, -1, 6)) == (3, -1, 6, None)
+    assert wire.unpack_act(wire.pack_act(3, -1, 6)) == (3, -1, 6, None, None)
     assert wire.unpack_act(wire.pack_act(-1, None, 0, {"run": "x"})).info == {"run": "x"}
     assert reason(wire.unpack_act, wire.pack_act(3, 2, 6)) == "malformed"
     assert reason(wire.unpack_act, msgpack.packb([3, 1, -6])) == "malformed"

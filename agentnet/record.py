@@ -1,0 +1,456 @@
+"""Record a simulator run as a rosbag2 in MCAP storage, which Foxglove, PlotJuggler, rviz2 and `ros2 bag` open.
+
+The simulator hands its Recorder what happens (the world before each step, the actions, the events, and the
+record each agent's action carries: its message as sent and what its links decided, wire.Rec); a thread of
+the Recorder's own turns them into standard ROS 2 messages (rosbags serializes them to CDR, no ROS needed)
+and writes them. Topics and codes: docs/recording.md.
+
+A bag is split as `ros2 bag record --max-bag-duration` splits one: a sequence of closed MCAP files in one
+folder, each listed in metadata.yaml once it is closed. A file is closed FLUSH_S after it was opened (at the
+next step) and at each game's end, so a run killed with SIGKILL leaves a bag that opens, holding everything up
+to the last closed file; the file being written sits in a hidden folder, outside the bag.
+
+Time stamps: in lockstep, tick k is stamped k * DT seconds (one game time unit = one second, so 100 ticks
+per simulated second, from 0 at the run's first tick); in realtime, the wall clock when the tick went out.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+import logging
+import os
+import queue
+import struct
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from ruamel.yaml import YAML
+
+from agentnet import wire
+from sim.game import DT
+
+log = logging.getLogger("agentnet.record")
+FLUSH_S = 1.0  # a file of the bag is closed (and readable) this long after it was opened, at the next step
+DT_NS = round(DT * 1e9)  # lockstep: the stamp of one tick
+STORE = Stores.ROS2_JAZZY  # message definitions and type hashes of this distribution (the current LTS's)
+
+WORLD = "visualization_msgs/msg/MarkerArray"
+STRING = "std_msgs/msg/String"
+BYTES = "std_msgs/msg/UInt8MultiArray"
+CODES = "std_msgs/msg/Int8MultiArray"
+ROWS = "std_msgs/msg/Int32MultiArray"
+DIAG = "diagnostic_msgs/msg/DiagnosticArray"
+NO_ACTION, OUT = 2, 3  # /actions codes besides -1, 0, +1: in play but no action came (held); out of play
+ACTIONS_LABEL = "agent (-1, 0, +1: the action; 2: none came, held; 3: out of play)"
+DECISION_LABEL = ",".join(wire.DECISION_FIELDS)
+COUNTED = ("offered", "delivered", "dropped", "duplicated", "late", "out_of_range", "missed")  # link_stats
+
+
+@functools.cache
+def typestore():
+    return get_typestore(STORE)
+
+
+def _yaml() -> YAML:
+    y = YAML(typ="safe")
+    y.default_flow_style = False
+    return y
+
+
+class SplitBag:
+    """A rosbag2 folder written as a sequence of closed MCAP files <name>_<k>.mcap; metadata.yaml lists the
+    closed ones, so the bag opens whatever happens to the writer."""
+
+    def __init__(self, path: Path):
+        if path.exists():
+            raise FileExistsError(f"{path} exists already: a recording never overwrites one")
+        path.mkdir(parents=True)
+        self.path = path
+        self.files: list[dict] = []
+        self.topics: dict[str, dict] = {}  # name -> its topics_with_message_count entry, in order of first use
+        self.seg: Writer | None = None
+        self.conns: dict[str, object] = {}
+        self.opened = 0.0
+        self.defs: dict[str, tuple[str, str]] = {}  # msgtype -> (definition, RIHS01 hash), made once
+
+    def write(self, topic: str, msgtype: str, stamp: int, data: bytes) -> None:
+        if self.seg is None:
+            # rosbags names the file after its folder: each file is made in a hidden folder of its own and
+            # moved into the bag when it is closed
+            self.seg = Writer(self.path / f".{self.path.name}_{len(self.files)}", version=9,
+                              storage_plugin=StoragePlugin.MCAP)
+            self.seg.open()
+            self.conns, self.opened = {}, time.monotonic()
+        conn = self.conns.get(topic)
+        if conn is None:
+            if msgtype not in self.defs:
+                ts = typestore()
+                self.defs[msgtype] = (ts.generate_msgdef(msgtype, ros_version=2)[0], ts.hash_rihs01(msgtype))
+            msgdef, rihs = self.defs[msgtype]
+            conn = self.conns[topic] = self.seg.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs)
+        self.seg.write(conn, stamp, data)
+
+    def flush(self) -> None:
+        """Close the file being written and add it to metadata.yaml."""
+        if self.seg is None:
+            return
+        seg, self.seg = self.seg, None
+        seg.close()
+        meta = _yaml().load((seg.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        name = f"{seg.path.name[1:]}.mcap"
+        os.replace(seg.path / f"{seg.path.name}.mcap", self.path / name)
+        (seg.path / "metadata.yaml").unlink()
+        seg.path.rmdir()
+        f = meta["files"][0]
+        self.files.append({**f, "path": name})
+        for t in meta["topics_with_message_count"]:
+            have = self.topics.setdefault(t["topic_metadata"]["name"], {**t, "message_count": 0})
+            have["message_count"] += t["message_count"]
+        self._metadata(meta)
+
+    def _metadata(self, last: dict) -> None:
+        start = min(f["starting_time"]["nanoseconds_since_epoch"] for f in self.files)
+        end = max(f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"] for f in self.files)
+        info = {**last, "relative_file_paths": [f["path"] for f in self.files], "files": self.files,
+                "starting_time": {"nanoseconds_since_epoch": start}, "duration": {"nanoseconds": end - start},
+                "message_count": sum(f["message_count"] for f in self.files),
+                "topics_with_message_count": list(self.topics.values()), "ros_distro": STORE.value}
+        out = io.StringIO()
+        _yaml().dump({"rosbag2_bagfile_information": info}, out)
+        tmp = self.path / "metadata.yaml.tmp"
+        tmp.write_text(out.getvalue())
+        os.replace(tmp, self.path / "metadata.yaml")
+
+    def close(self) -> None:
+        self.flush()
+
+
+class Recorder:
+    """The bag of one simulator run. The simulator calls the methods below (from any thread; each only queues
+    its arguments); the writer thread builds, serializes and writes."""
+
+    def __init__(self, path: Path, team: str, n: int, realtime: bool = False):
+        self.bag = SplitBag(Path(path))
+        self.ns, self.n, self.realtime = f"/{team}", n, realtime
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
+        self.stats: dict[int, np.ndarray] = defaultdict(lambda: np.zeros(len(COUNTED), np.int64))
+        self.error: str | None = None
+        self.busy_s = 0.0  # the writer's time on building, serializing and writing
+        self.messages = 0
+        ts = typestore()
+        self.T = ts.types
+        self.ser = ts.serialize_cdr
+        self._world: WorldCdr | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True, name="recorder")
+        self.thread.start()
+
+    # What the simulator hands over ------------------------------------------------------------------------
+
+    def meta(self, scenario: dict, manifest: dict | None) -> None:
+        self.q.put(("_meta", (scenario, manifest)))
+
+    def tick(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive) -> None:
+        """The world at `tick`, before its step (arrays are copied)."""
+        self.q.put(("_tick", (tick, time.time_ns(), game, index, step, phi.copy(), d_alive.copy(), p.copy(),
+                              i_alive.copy())))
+
+    def stepped(self, tick: int, acts: dict[int, int], missing: list[int], captured: list[int],
+                intruders_out: list[int], captures: int, breaches: int, game: int, step: int, d_alive) -> None:
+        """The actions of `tick` (`d_alive`: who was in play) and what the step did."""
+        self.q.put(("_stepped", (tick, acts, missing, captured, intruders_out, captures, breaches, game, step,
+                                 d_alive.copy())))
+
+    def final(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive, summary: dict) -> None:
+        """The world after a game's last step (`tick` is that step's), and the game's figures; the bag's
+        file is closed after it."""
+        self.q.put(("_final", (tick, time.time_ns(), game, index, step, phi.copy(), d_alive.copy(), p.copy(),
+                               i_alive.copy(), summary)))
+
+    def rec(self, agent: int, tick: int, action: int | None, rec: wire.Rec) -> None:
+        self.q.put(("_rec", (agent, tick, action, rec)))
+
+    def report(self, agent: int, tick: int, info: dict) -> None:
+        self.q.put(("_report", (agent, tick, info)))
+
+    def event(self, ev: dict, tick: int) -> None:
+        self.q.put(("_event", (ev, tick)))
+
+    def close(self) -> dict:
+        """Write what is queued, close the bag; what the recording cost."""
+        self.q.put(None)
+        self.thread.join()
+        return {"path": str(self.bag.path), "files": len(self.bag.files), "messages": self.messages,
+                "writer_s": round(self.busy_s, 3), "error": self.error}
+
+    # The writer thread ---------------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while True:
+            item = self.q.get()
+            if item is None:
+                break
+            if self.error is not None:
+                continue
+            t0 = time.perf_counter()
+            try:
+                getattr(self, item[0])(*item[1])
+                if item[0] == "_final" or (item[0] == "_tick" and time.monotonic() - self.bag.opened >= FLUSH_S):
+                    self.bag.flush()
+            except Exception as e:  # a full disk, say: the run goes on, its report says the bag stopped
+                self.error = f"{type(e).__name__}: {e}"
+                log.error("recording stopped: %s", self.error)
+            self.busy_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        try:
+            if self.error is None:
+                self._link_stats(None)
+            self.bag.close()
+        except Exception as e:
+            self.error = self.error or f"{type(e).__name__}: {e}"
+            log.error("recording: closing the bag failed: %s", self.error)
+        self.busy_s += time.perf_counter() - t0
+
+    def _stamp(self, tick: int) -> int:
+        if not self.realtime:
+            return tick * DT_NS
+        return self.wall.get(tick) or time.time_ns()
+
+    def _put(self, topic: str, msgtype: str, stamp: int, msg) -> None:
+        self._raw(topic, msgtype, stamp, self.ser(msg, msgtype))
+
+    def _raw(self, topic: str, msgtype: str, stamp: int, data: bytes) -> None:
+        self.bag.write(topic, msgtype, stamp, data)
+        self.messages += 1
+
+    def _string(self, topic: str, stamp: int, obj) -> None:
+        self._raw(topic, STRING, stamp, cdr_string(json.dumps(obj, separators=(",", ":"))))
+
+    def _header(self, stamp: int):
+        T = self.T
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=stamp // 10**9,
+                                                                                 nanosec=stamp % 10**9),
+                                        frame_id="world")
+
+    def _meta(self, scenario: dict, manifest: dict | None) -> None:
+        self._string(f"{self.ns}/scenario", 0 if not self.realtime else time.time_ns(), scenario)
+        self._string(f"{self.ns}/model/manifest", 0 if not self.realtime else time.time_ns(), manifest)
+
+    def _event(self, ev: dict, tick: int) -> None:
+        self._string(f"{self.ns}/events", self._stamp(max(tick, 0)), {**ev, "tick": tick})
+
+    # The world: one MarkerArray per step, a marker per defender, intruder and the perimeter ------------------
+
+    def _draw(self, stamp: int, text: str, phi, d_alive, p, i_alive) -> None:
+        if self._world is None or self._world.shape != (len(phi), len(p)):
+            self._world = WorldCdr(len(phi), len(p), self.ns[1:])
+        data = self._world.fill(stamp, text, np.cos(phi), np.sin(phi), d_alive, p, i_alive)
+        self.bag.write(f"{self.ns}/world", WORLD, stamp, data)
+        self.messages += 1
+
+    def _tick(self, tick, wall, game, index, step, phi, d_alive, p, i_alive) -> None:
+        if self.realtime:
+            self.wall[tick] = wall
+            for t in [t for t in self.wall if t < tick - 1000]:
+                del self.wall[t]
+        self._draw(self._stamp(tick), f"tick {tick} game {game} index {index} step {step}", phi, d_alive, p,
+                   i_alive)
+        self._link_stats(tick - 2)  # the records of earlier ticks are in by now
+
+    def _final(self, tick, wall, game, index, step, phi, d_alive, p, i_alive, summary) -> None:
+        # just before the next tick (the next game's first), so it sorts after this game's last step
+        stamp = self._stamp(tick + 1) - 1000 if not self.realtime else wall
+        self._draw(stamp, f"tick {tick + 1} game {game} index {index} step {step} final", phi, d_alive, p, i_alive)
+        self._link_stats(tick - 1)
+        self._event({"event": "game_end", "game": game, "index": index, **summary}, tick)
+
+    def _stepped(self, tick, acts, missing, captured, intruders_out, captures, breaches, game, step, d_alive) -> None:
+        stamp = self._stamp(tick)
+        a = np.where(d_alive, NO_ACTION, OUT).astype(np.int8)
+        for i, v in acts.items():
+            a[i] = v
+        self._raw(f"{self.ns}/actions", CODES, stamp, cdr_array([(ACTIONS_LABEL, len(a))], a))
+        where = {"game": game, "step": step}
+        if captured:
+            self._event({"event": "capture", "defenders": captured, "intruders_out": intruders_out,
+                         "count": len(captured), **where}, tick)
+        if breaches:
+            self._event({"event": "breach", "count": breaches, **where}, tick)
+        if missing:
+            self._event({"event": "no_action", "agents": missing, **where}, tick)
+
+    # What the agents' links decided -----------------------------------------------------------------------
+
+    def _rec(self, agent: int, tick: int, action, r: wire.Rec) -> None:
+        stamp = self._stamp(max(tick, 0))
+        base = f"{self.ns}/agent_{agent}"
+        if r.message:
+            self._raw(f"{base}/msg", BYTES, stamp, cdr_array([("byte", len(r.message))], r.message))
+        if r.inbox:
+            self._raw(f"{base}/inbox", CODES, stamp, cdr_array([("sender", len(r.inbox))], r.inbox))
+        d = r.decisions  # written even when empty: the records' numbers then show that none is missing
+        label = f"decision (record {r.seq} of {r.process})"
+        self._raw(f"{base}/link_decisions", ROWS, stamp,
+                  cdr_array([(label, len(d) // 5), (DECISION_LABEL, 5)], np.asarray(d, "<i4")))
+        if tick >= 0:
+            c = self.stats[tick]
+            copies = d[2::5]
+            c[0] += len(copies)
+            c[2] += copies.count(0)
+            c[3] += len(copies) - copies.count(0) - copies.count(1)
+            codes = r.inbox
+            c[1] += codes.count(0) + codes.count(1)
+            c[4] += codes.count(3)
+            c[5] += codes.count(4)
+            c[6] += codes.count(5)
+
+    def _report(self, agent: int, tick: int, info: dict) -> None:
+        self._string(f"{self.ns}/agent_{agent}/report", self._stamp(max(tick, 0)), info)
+
+    def _link_stats(self, upto: int | None) -> None:
+        """One DiagnosticArray per tick: the team's link figures of that tick (from the agents' records)."""
+        T = self.T
+        KV, S = T["diagnostic_msgs/msg/KeyValue"], T["diagnostic_msgs/msg/DiagnosticStatus"]
+        for t in sorted(t for t in self.stats if upto is None or t <= upto):
+            c = self.stats.pop(t)
+            offered = int(c[0])
+            values = [KV(key=k, value=str(int(v))) for k, v in zip(COUNTED, c, strict=True)]
+            values.append(KV(key="drop_rate", value=f"{c[2] / offered:.4f}" if offered else "nan"))
+            level = S.OK if not c[2] and not c[4] and not c[5] and not c[6] else S.WARN
+            status = S(level=level, name=f"{self.ns[1:]}/links", message=f"tick {t}", hardware_id="", values=values)
+            stamp = self._stamp(t)
+            self._put(f"{self.ns}/link_stats", DIAG, stamp, T[DIAG](header=self._header(stamp), status=[status]))
+
+
+# CDR by hand for the messages written many times a step: rosbags' generic serializer took most of the
+# recorder's time. Alignment counts from the payload's start, after the 4-byte encapsulation header.
+ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian
+
+
+def _pad(out: bytearray, n: int) -> None:
+    out += b"\0" * (-len(out) % n)
+
+
+def _cdr_str(out: bytearray, text: str) -> None:
+    b = text.encode()
+    _pad(out, 4)
+    out += struct.pack("<I", len(b) + 1) + b + b"\0"
+
+
+def cdr_string(text: str) -> bytes:
+    """std_msgs/msg/String."""
+    out = bytearray()
+    _cdr_str(out, text)
+    return ENCAPSULATION + bytes(out)
+
+
+def cdr_array(dims: list[tuple[str, int]], data) -> bytes:
+    """std_msgs/msg/{Int8,UInt8,Int32}MultiArray: the layout (label and size per dimension) and the data
+    (bytes for the 8-bit kinds, a '<i4' array for Int32)."""
+    out = bytearray(struct.pack("<I", len(dims)))
+    stride = 1
+    strides = []
+    for _, size in reversed(dims):
+        stride *= size
+        strides.append(stride)
+    for (label, size), st in zip(dims, reversed(strides), strict=True):
+        _cdr_str(out, label)
+        _pad(out, 4)
+        out += struct.pack("<II", size, st)
+    _pad(out, 4)
+    raw = data if isinstance(data, bytes) else data.tobytes()
+    count = len(raw) if isinstance(data, bytes) else data.size
+    out += struct.pack("<II", 0, count)  # data_offset, then the data's length
+    return ENCAPSULATION + bytes(out) + raw
+
+
+class WorldCdr:
+    """The /world MarkerArray of an n-defender, m-intruder game as bytes. Its layout is the same every step, so
+    it is serialized once (by rosbags) with marked values, and each step writes its numbers at their offsets."""
+
+    TEXT = 72  # the status text, padded to a fixed width
+
+    def __init__(self, n: int, m: int, team: str):
+        self.shape = (n, m)
+        T = typestore().types
+        M = T["visualization_msgs/msg/Marker"]
+        P, Q, V, C = (T[x] for x in ("geometry_msgs/msg/Point", "geometry_msgs/msg/Quaternion",
+                                      "geometry_msgs/msg/Vector3", "std_msgs/msg/ColorRGBA"))
+
+        def header(k: int):
+            return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0x5A000000 + k,
+                                                                                     nanosec=0x5B000000 + k),
+                                            frame_id="world")
+
+        def marker(k: int, ns: str, i: int, kind: int, xy, scale, color, text: str = ""):
+            return M(header=header(k), ns=ns, id=i, type=kind, action=0x5C000000 + k,
+                     pose=T["geometry_msgs/msg/Pose"](position=P(x=xy[0], y=xy[1], z=0.0),
+                                                      orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0)),
+                     scale=V(x=scale[0], y=scale[1], z=scale[2]), color=C(r=color[0], g=color[1], b=color[2],
+                                                                          a=color[3]),
+                     lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False, points=[],
+                     colors=[], texture_resource="",
+                     texture=T["sensor_msgs/msg/CompressedImage"](
+                         header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                                         frame_id=""), format="", data=np.zeros(0, np.uint8)),
+                     uv_coordinates=[], text=text, mesh_resource="",
+                     mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+                     mesh_use_embedded_materials=False)
+
+        ball = (0.09, 0.09, 0.09)
+        marks = [marker(0, "perimeter", 0, M.CYLINDER, (0.0, 0.0), (2.0, 2.0, 0.002), (0.6, 0.6, 0.6, 0.35))]
+        marks += [marker(1 + k, "defenders", k, M.SPHERE, (1e6 + 2 * k, 2e6 + 2 * k), ball, (0.15, 0.35, 0.95, 1.0))
+                  for k in range(n)]
+        marks += [marker(1 + n + j, "intruders", j, M.SPHERE, (3e6 + 2 * j, 4e6 + 2 * j), ball, (0.9, 0.15, 0.1, 1.0))
+                  for j in range(m)]
+        marks.append(marker(1 + n + m, "status", 0, M.TEXT_VIEW_FACING, (0.0, 2.2), (0.12, 0.12, 0.12),
+                            (1.0, 1.0, 1.0, 1.0), "~" * self.TEXT))
+        raw = bytes(typestore().serialize_cdr(T[WORLD](markers=marks), WORLD))
+
+        def at(fmt: str, v) -> int:
+            b = struct.pack(fmt, v)
+            if raw.count(b) != 1:
+                raise RuntimeError(f"world template: marker value {v!r} found {raw.count(b)} times")
+            return raw.index(b)
+
+        k_all = range(n + m + 2)
+        self.sec = [at("<I", 0x5A000000 + k) for k in k_all]
+        self.nsec = [at("<I", 0x5B000000 + k) for k in k_all]
+        self.action = [at("<i", 0x5C000000 + k) for k in k_all]
+        self.dx = [at("<d", 1e6 + 2 * k) for k in range(n)]
+        self.dy = [at("<d", 2e6 + 2 * k) for k in range(n)]
+        self.ix = [at("<d", 3e6 + 2 * j) for j in range(m)]
+        self.iy = [at("<d", 4e6 + 2 * j) for j in range(m)]
+        self.text = raw.index(b"~" * self.TEXT)
+        self.template = bytearray(raw)
+        for off in (self.action[0], self.action[-1]):
+            struct.pack_into("<i", self.template, off, M.ADD)
+        self.ADD, self.DELETE = M.ADD, M.DELETE
+
+    def fill(self, stamp: int, text: str, dx, dy, d_alive, p, i_alive) -> bytes:
+        b = bytearray(self.template)
+        sec, nsec = stamp // 10**9, stamp % 10**9
+        for o in self.sec:
+            struct.pack_into("<I", b, o, sec)
+        for o in self.nsec:
+            struct.pack_into("<I", b, o, nsec)
+        add, delete = self.ADD, self.DELETE
+        for k in range(len(self.dx)):
+            struct.pack_into("<d", b, self.dx[k], dx[k])
+            struct.pack_into("<d", b, self.dy[k], dy[k])
+            struct.pack_into("<i", b, self.action[1 + k], add if d_alive[k] else delete)
+        n = len(self.dx)
+        for j in range(len(self.ix)):
+            struct.pack_into("<d", b, self.ix[j], p[j, 0])
+            struct.pack_into("<d", b, self.iy[j], p[j, 1])
+            struct.pack_into("<i", b, self.action[1 + n + j], add if i_alive[j] else delete)
+        t = text.encode()[: self.TEXT].ljust(self.TEXT)
+        b[self.text:self.text + self.TEXT] = t
+        return bytes(b)
