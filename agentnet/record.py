@@ -17,7 +17,6 @@ per simulated second, from 0 at the run's first tick); in realtime, the wall clo
 from __future__ import annotations
 
 import functools
-import io
 import json
 import logging
 import os
@@ -29,9 +28,10 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.interfaces import Connection, ConnectionExtRosbag2, MessageDefinition, MessageDefinitionFormat
+from rosbags.rosbag2.enums import CompressionMode
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
-from ruamel.yaml import YAML
 
 from agentnet import wire
 from sim.game import DT
@@ -58,15 +58,12 @@ def typestore():
     return get_typestore(STORE)
 
 
-def _yaml() -> YAML:
-    y = YAML(typ="safe")
-    y.default_flow_style = False
-    return y
-
-
 class SplitBag:
     """A rosbag2 folder written as a sequence of closed MCAP files <name>_<k>.mcap; metadata.yaml lists the
-    closed ones, so the bag opens whatever happens to the writer."""
+    closed ones, so the bag opens whatever happens to the writer.
+
+    It drives rosbags' MCAP storage writer itself, without rosbags' bag Writer: that one formats YAML for each
+    topic and for the metadata, which made closing a file take half a second."""
 
     def __init__(self, path: Path):
         if path.exists():
@@ -74,62 +71,89 @@ class SplitBag:
         path.mkdir(parents=True)
         self.path = path
         self.files: list[dict] = []
-        self.topics: dict[str, dict] = {}  # name -> its topics_with_message_count entry, in order of first use
-        self.seg: Writer | None = None
-        self.conns: dict[str, object] = {}
+        self.topics: dict[str, list] = {}  # name -> [msgtype, hash, message count], in order of first use
+        self.conns: dict[str, Connection] = {}  # topic -> its connection (the same id in every file)
+        self.seg: McapWriter | None = None
+        self.seg_dir: Path | None = None
+        self.seg_types: set[str] = set()
+        self.seg_topics: set[str] = set()
+        self.seg_count = 0
+        self.seg_times = [0, 0]
         self.opened = 0.0
-        self.defs: dict[str, tuple[str, str]] = {}  # msgtype -> (definition, RIHS01 hash), made once
 
     def write(self, topic: str, msgtype: str, stamp: int, data: bytes) -> None:
         if self.seg is None:
-            # rosbags names the file after its folder: each file is made in a hidden folder of its own and
+            # the storage names its file after its folder: each file is made in a hidden folder of its own and
             # moved into the bag when it is closed
-            self.seg = Writer(self.path / f".{self.path.name}_{len(self.files)}", version=9,
-                              storage_plugin=StoragePlugin.MCAP)
-            self.seg.open()
-            self.conns, self.opened = {}, time.monotonic()
+            self.seg_dir = self.path / f".{self.path.name}_{len(self.files)}"
+            self.seg_dir.mkdir()
+            self.seg = McapWriter(self.seg_dir, CompressionMode.NONE)
+            self.seg_types, self.seg_topics, self.seg_count = set(), set(), 0
+            self.seg_times, self.opened = [stamp, stamp], time.monotonic()
         conn = self.conns.get(topic)
         if conn is None:
-            if msgtype not in self.defs:
-                ts = typestore()
-                self.defs[msgtype] = (ts.generate_msgdef(msgtype, ros_version=2)[0], ts.hash_rihs01(msgtype))
-            msgdef, rihs = self.defs[msgtype]
-            conn = self.conns[topic] = self.seg.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs)
+            conn = self.conns[topic] = _connection(len(self.conns) + 1, topic, msgtype)
+            self.topics[topic] = [msgtype, conn.digest, 0]
+        if topic not in self.seg_topics:
+            if msgtype not in self.seg_types:
+                self.seg.add_msgtype(conn)
+                self.seg_types.add(msgtype)
+            self.seg.add_connection(conn, "[]")
+            self.seg_topics.add(topic)
         self.seg.write(conn, stamp, data)
+        self.topics[topic][2] += 1
+        self.seg_count += 1
+        t = self.seg_times
+        if stamp < t[0]:
+            t[0] = stamp
+        elif stamp > t[1]:
+            t[1] = stamp
 
     def flush(self) -> None:
         """Close the file being written and add it to metadata.yaml."""
         if self.seg is None:
             return
         seg, self.seg = self.seg, None
-        seg.close()
-        meta = _yaml().load((seg.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        name = f"{seg.path.name[1:]}.mcap"
-        os.replace(seg.path / f"{seg.path.name}.mcap", self.path / name)
-        (seg.path / "metadata.yaml").unlink()
-        seg.path.rmdir()
-        f = meta["files"][0]
-        self.files.append({**f, "path": name})
-        for t in meta["topics_with_message_count"]:
-            have = self.topics.setdefault(t["topic_metadata"]["name"], {**t, "message_count": 0})
-            have["message_count"] += t["message_count"]
-        self._metadata(meta)
-
-    def _metadata(self, last: dict) -> None:
-        start = min(f["starting_time"]["nanoseconds_since_epoch"] for f in self.files)
-        end = max(f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"] for f in self.files)
-        info = {**last, "relative_file_paths": [f["path"] for f in self.files], "files": self.files,
-                "starting_time": {"nanoseconds_since_epoch": start}, "duration": {"nanoseconds": end - start},
-                "message_count": sum(f["message_count"] for f in self.files),
-                "topics_with_message_count": list(self.topics.values()), "ros_distro": STORE.value}
-        out = io.StringIO()
-        _yaml().dump({"rosbag2_bagfile_information": info}, out)
+        name = f"{self.seg_dir.name[1:]}.mcap"
+        f = {"path": name, "starting_time": {"nanoseconds_since_epoch": self.seg_times[0]},
+             "duration": {"nanoseconds": self.seg_times[1] - self.seg_times[0]}, "message_count": self.seg_count}
+        seg.close(9, json.dumps(self._info([*self.files, f])))  # the storage keeps a copy of the bag's metadata
+        os.replace(self.seg_dir / f"{self.seg_dir.name}.mcap", self.path / name)
+        self.seg_dir.rmdir()
+        self.files.append(f)
+        # JSON is YAML: the readers (rosbags, ros2 bag's yaml-cpp) parse it, and it takes no time to write
         tmp = self.path / "metadata.yaml.tmp"
-        tmp.write_text(out.getvalue())
+        tmp.write_text(json.dumps({"rosbag2_bagfile_information": self._info(self.files)}, indent=1))
         os.replace(tmp, self.path / "metadata.yaml")
+
+    def _info(self, files: list[dict]) -> dict:
+        start = min(f["starting_time"]["nanoseconds_since_epoch"] for f in files)
+        end = max(f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"] for f in files)
+        return {"version": 9, "storage_identifier": "mcap", "relative_file_paths": [f["path"] for f in files],
+                "duration": {"nanoseconds": end - start}, "starting_time": {"nanoseconds_since_epoch": start},
+                "message_count": sum(f["message_count"] for f in files),
+                "topics_with_message_count": [
+                    {"topic_metadata": {"name": t, "type": v[0], "serialization_format": "cdr",
+                                        "offered_qos_profiles": [], "type_description_hash": v[1]},
+                     "message_count": v[2]} for t, v in self.topics.items()],
+                "compression_format": "", "compression_mode": "", "files": files, "custom_data": None,
+                "ros_distro": STORE.value}
 
     def close(self) -> None:
         self.flush()
+
+
+@functools.cache
+def _definition(msgtype: str) -> tuple[MessageDefinition, str]:
+    ts = typestore()
+    text, _ = ts.generate_msgdef(msgtype, ros_version=2)
+    return MessageDefinition(MessageDefinitionFormat.MSG, text), ts.hash_rihs01(msgtype)
+
+
+def _connection(cid: int, topic: str, msgtype: str) -> Connection:
+    msgdef, digest = _definition(msgtype)
+    return Connection(id=cid, topic=topic, msgtype=msgtype, msgdef=msgdef, digest=digest, msgcount=0,
+                      ext=ConnectionExtRosbag2(serialization_format="cdr", offered_qos_profiles=[]), owner=None)
 
 
 class Recorder:
