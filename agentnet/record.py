@@ -16,17 +16,23 @@ per simulated second, from 0 at the run's first tick); in realtime, the wall clo
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import fcntl
 import functools
 import json
 import logging
 import os
-import queue
+import signal
 import struct
+import subprocess
+import sys
 import threading
 import time
 from collections import defaultdict
 from pathlib import Path
 
+import msgpack
 import numpy as np
 from rosbags.interfaces import Connection, ConnectionExtRosbag2, MessageDefinition, MessageDefinitionFormat
 from rosbags.rosbag2.enums import CompressionMode
@@ -157,81 +163,135 @@ def _connection(cid: int, topic: str, msgtype: str) -> Connection:
 
 
 class Recorder:
-    """The bag of one simulator run. The simulator calls the methods below (from any thread; each only queues
-    its arguments); the writer thread builds, serializes and writes."""
+    """The simulator's end of a recording: it packs what happens into frames and pipes them, once per tick, to
+    the writer process (`python -m agentnet.record`), which builds, serializes and writes the bag. In its own
+    process the writer never holds the simulator's GIL: as a thread it slowed every step it overlapped.
+    Methods may be called from any thread."""
 
     def __init__(self, path: Path, team: str, n: int, realtime: bool = False):
+        self.path = Path(path)
+        self.proc = subprocess.Popen([sys.executable, "-m", "agentnet.record", str(self.path), "--team", team,
+                                      *(["--realtime"] if realtime else [])],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        with contextlib.suppress(OSError):  # a larger pipe absorbs a slow moment of the writer
+            fcntl.fcntl(self.proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
+        self.lock = threading.Lock()
+        self.frames: list[bytes] = []
+        self.error: str | None = None
+
+    def _put(self, *frame) -> None:
+        b = msgpack.packb(frame)
+        with self.lock:
+            self.frames.append(b)
+
+    def _send(self) -> None:
+        with self.lock:
+            data, self.frames = b"".join(self.frames), []
+        if data and self.error is None:
+            try:
+                self.proc.stdin.write(data)
+                self.proc.stdin.flush()
+            except OSError as e:  # the writer is gone: the run goes on, its report says the bag stopped
+                self.error = f"the writer process ended ({e})"
+                log.error("recording stopped: %s", self.error)
+
+    def meta(self, scenario: dict, manifest: dict | None) -> None:
+        self._put("meta", scenario, manifest)
+
+    def tick(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive) -> None:
+        """The world at `tick`, before its step; sends what has gathered since the last tick."""
+        self._put("tick", tick, time.time_ns(), game, index, step, *_arrays(phi, d_alive, p, i_alive))
+        self._send()
+
+    def stepped(self, tick: int, acts: dict[int, int], missing: list[int], captured: list[int],
+                intruders_out: list[int], captures: int, breaches: int, game: int, step: int, d_alive) -> None:
+        """The actions of `tick` (`d_alive`: who was in play) and what the step did."""
+        self._put("stepped", tick, acts, missing, captured, intruders_out, captures, breaches, game, step,
+                  d_alive.astype(bool).tobytes())
+
+    def final(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive, summary: dict) -> None:
+        """The world after a game's last step (`tick` is that step's), and the game's figures; the bag's
+        file is closed after it."""
+        self._put("final", tick, time.time_ns(), game, index, step, *_arrays(phi, d_alive, p, i_alive), summary)
+        self._send()
+
+    def act(self, agent: int, payload: bytes) -> None:
+        """An act/<id> payload as it came (an action or a report): the writer decodes its record."""
+        self._put("act", agent, payload)
+
+    def event(self, ev: dict, tick: int) -> None:
+        self._put("event", ev, tick)
+
+    def close(self) -> dict:
+        """Send what is left, let the writer close the bag; what the recording cost."""
+        self._send()
+        out = {"path": str(self.path), "files": None, "messages": None, "writer_s": None, "error": self.error}
+        try:
+            stdout, _ = self.proc.communicate(timeout=120)  # closes its stdin: the writer's end of input
+            out.update(json.loads(stdout.decode().strip().splitlines()[-1]))
+        except (subprocess.TimeoutExpired, OSError, ValueError, IndexError) as e:
+            self.proc.kill()
+            self.proc.wait()
+            out["error"] = out["error"] or f"the writer process did not finish ({type(e).__name__})"
+        if self.error:
+            out["error"] = self.error
+        return out
+
+
+def _arrays(phi, d_alive, p, i_alive) -> list[bytes]:
+    return [np.asarray(phi, "<f8").tobytes(), np.asarray(d_alive, bool).tobytes(), np.asarray(p, "<f8").tobytes(),
+            np.asarray(i_alive, bool).tobytes()]
+
+
+def _unarrays(phi: bytes, d_alive: bytes, p: bytes, i_alive: bytes) -> tuple:
+    return (np.frombuffer(phi, "<f8"), np.frombuffer(d_alive, bool), np.frombuffer(p, "<f8").reshape(-1, 2),
+            np.frombuffer(i_alive, bool))
+
+
+class BagWriter:
+    """The writer process's side: frames in, bag messages out."""
+
+    def __init__(self, path: Path, team: str, realtime: bool = False):
         self.bag = SplitBag(Path(path))
-        self.ns, self.n, self.realtime = f"/{team}", n, realtime
-        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.ns, self.realtime = f"/{team}", realtime
         self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
         self.stats: dict[int, np.ndarray] = defaultdict(lambda: np.zeros(len(COUNTED), np.int64))
         self.error: str | None = None
-        self.busy_s = 0.0  # the writer's time on building, serializing and writing
+        self.malformed = 0  # agents' records that failed the wire checks (dropped)
+        self.busy_s = 0.0  # time spent building, serializing and writing
         self.messages = 0
         ts = typestore()
         self.T = ts.types
         self.ser = ts.serialize_cdr
         self._world: WorldCdr | None = None
-        self.thread = threading.Thread(target=self._run, daemon=True, name="recorder")
-        self.thread.start()
 
-    # What the simulator hands over ------------------------------------------------------------------------
-
-    def meta(self, scenario: dict, manifest: dict | None) -> None:
-        self.q.put(("_meta", (scenario, manifest)))
-
-    def tick(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive) -> None:
-        """The world at `tick`, before its step (arrays are copied)."""
-        self.q.put(("_tick", (tick, time.time_ns(), game, index, step, phi.copy(), d_alive.copy(), p.copy(),
-                              i_alive.copy())))
-
-    def stepped(self, tick: int, acts: dict[int, int], missing: list[int], captured: list[int],
-                intruders_out: list[int], captures: int, breaches: int, game: int, step: int, d_alive) -> None:
-        """The actions of `tick` (`d_alive`: who was in play) and what the step did."""
-        self.q.put(("_stepped", (tick, acts, missing, captured, intruders_out, captures, breaches, game, step,
-                                 d_alive.copy())))
-
-    def final(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive, summary: dict) -> None:
-        """The world after a game's last step (`tick` is that step's), and the game's figures; the bag's
-        file is closed after it."""
-        self.q.put(("_final", (tick, time.time_ns(), game, index, step, phi.copy(), d_alive.copy(), p.copy(),
-                               i_alive.copy(), summary)))
-
-    def rec(self, agent: int, tick: int, action: int | None, rec: wire.Rec) -> None:
-        self.q.put(("_rec", (agent, tick, action, rec)))
-
-    def report(self, agent: int, tick: int, info: dict) -> None:
-        self.q.put(("_report", (agent, tick, info)))
-
-    def event(self, ev: dict, tick: int) -> None:
-        self.q.put(("_event", (ev, tick)))
+    def frame(self, f: list) -> None:
+        if self.error is not None:
+            return
+        t0 = time.perf_counter()
+        try:
+            kind, args = f[0], f[1:]
+            if kind == "tick":
+                self._tick(*args[:5], *_unarrays(*args[5:9]))
+                if time.monotonic() - self.bag.opened >= FLUSH_S:
+                    self.bag.flush()
+            elif kind == "stepped":
+                self._stepped(*args[:9], np.frombuffer(args[9], bool))
+            elif kind == "final":
+                self._final(*args[:5], *_unarrays(*args[5:9]), args[9])
+                self.bag.flush()
+            elif kind == "act":
+                self._act(*args)
+            elif kind == "event":
+                self._event(*args)
+            elif kind == "meta":
+                self._meta(*args)
+        except Exception as e:  # a full disk, say: the run goes on, its report says the bag stopped
+            self.error = f"{type(e).__name__}: {e}"
+            log.error("recording stopped: %s", self.error)
+        self.busy_s += time.perf_counter() - t0
 
     def close(self) -> dict:
-        """Write what is queued, close the bag; what the recording cost."""
-        self.q.put(None)
-        self.thread.join()
-        return {"path": str(self.bag.path), "files": len(self.bag.files), "messages": self.messages,
-                "writer_s": round(self.busy_s, 3), "error": self.error}
-
-    # The writer thread ---------------------------------------------------------------------------------------
-
-    def _run(self) -> None:
-        while True:
-            item = self.q.get()
-            if item is None:
-                break
-            if self.error is not None:
-                continue
-            t0 = time.perf_counter()
-            try:
-                getattr(self, item[0])(*item[1])
-                if item[0] == "_final" or (item[0] == "_tick" and time.monotonic() - self.bag.opened >= FLUSH_S):
-                    self.bag.flush()
-            except Exception as e:  # a full disk, say: the run goes on, its report says the bag stopped
-                self.error = f"{type(e).__name__}: {e}"
-                log.error("recording stopped: %s", self.error)
-            self.busy_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         try:
             if self.error is None:
@@ -241,6 +301,8 @@ class Recorder:
             self.error = self.error or f"{type(e).__name__}: {e}"
             log.error("recording: closing the bag failed: %s", self.error)
         self.busy_s += time.perf_counter() - t0
+        return {"files": len(self.bag.files), "messages": self.messages, "writer_s": round(self.busy_s, 3),
+                "malformed_records": self.malformed, "error": self.error}
 
     def _stamp(self, tick: int) -> int:
         if not self.realtime:
@@ -312,7 +374,19 @@ class Recorder:
 
     # What the agents' links decided -----------------------------------------------------------------------
 
-    def _rec(self, agent: int, tick: int, action, r: wire.Rec) -> None:
+    def _act(self, agent: int, payload: bytes) -> None:
+        """An agent's action or report, as it came off the wire: its record, and a report's counters."""
+        try:
+            a = wire.unpack_act(payload)
+        except wire.WireError:
+            self.malformed += 1
+            return
+        if a.rec is not None:
+            self._rec(agent, a.tick, a.rec)
+        if a.action is None and a.info is not None and "sent" in a.info:
+            self._string(f"{self.ns}/agent_{agent}/report", self._stamp(max(a.tick, 0)), a.info)
+
+    def _rec(self, agent: int, tick: int, r: wire.Rec) -> None:
         stamp = self._stamp(max(tick, 0))
         base = f"{self.ns}/agent_{agent}"
         if r.message:
@@ -334,9 +408,6 @@ class Recorder:
             c[4] += codes.count(3)
             c[5] += codes.count(4)
             c[6] += codes.count(5)
-
-    def _report(self, agent: int, tick: int, info: dict) -> None:
-        self._string(f"{self.ns}/agent_{agent}/report", self._stamp(max(tick, 0)), info)
 
     def _link_stats(self, upto: int | None) -> None:
         """One DiagnosticArray per tick: the team's link figures of that tick (from the agents' records)."""
@@ -478,3 +549,27 @@ class WorldCdr:
         t = text.encode()[: self.TEXT].ljust(self.TEXT)
         b[self.text:self.text + self.TEXT] = t
         return bytes(b)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """The writer process: msgpack frames on stdin until it closes, then the bag is closed and its figures
+    printed as one JSON line."""
+    ap = argparse.ArgumentParser(prog="python -m agentnet.record", description=main.__doc__)
+    ap.add_argument("bag", type=Path)
+    ap.add_argument("--team", required=True)
+    ap.add_argument("--realtime", action="store_true")
+    args = ap.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the simulator ends the bag
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    w = BagWriter(args.bag, args.team, args.realtime)
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=64 << 20)
+    stdin = sys.stdin.buffer
+    while chunk := stdin.read1(1 << 16):
+        unpacker.feed(chunk)
+        for f in unpacker:
+            w.frame(f)
+    print(json.dumps(w.close()), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -117,15 +117,16 @@ class SimService:
     def _on_act(self, s: zenoh.Sample) -> None:
         try:
             i = wire.parse_id(str(s.key_expr))
-            a = wire.unpack_act(s.payload.to_bytes())
+            payload = s.payload.to_bytes()
+            a = wire.unpack_act(payload, rec=self.bag is None)  # a record is checked where it is read
             if i >= self.cfg.n:
                 raise wire.WireError("unknown_id", str(s.key_expr))
         except wire.WireError as e:
             with self.cv:
                 self.drops[e.reason] += 1
             return
-        if a.rec is not None and self.bag is not None:
-            self.bag.rec(i, a.tick, a.action, a.rec)
+        if self.bag is not None and (a.action is not None or (a.info is not None and "sent" in a.info)):
+            self.bag.act(i, payload)  # an action or a report: the writer process reads its record
         with self.cv:
             if self.peers.get(i) != a.peers:
                 self.peers[i] = a.peers
@@ -138,8 +139,6 @@ class SimService:
                         if old is not None and old.get("process") != a.info.get("process"):
                             self.earlier.append({"agent": i, **old})  # a restarted agent counts from 0 again
                         self.reports[i] = a.info
-                        if self.bag is not None:
-                            self.bag.report(i, a.tick, a.info)
                 else:  # a status: model facts, or a game start acknowledged
                     if "model" in a.info:
                         self.info[i] = a.info

@@ -255,7 +255,8 @@ def _rec(r) -> Rec:
     return Rec(*r)
 
 
-def unpack_act(payload: bytes) -> Act:
+def unpack_act(payload: bytes, rec: bool = True) -> Act:
+    """rec=False: a record, if any, is left unread (Act.rec None), for a reader that only passes it on."""
     m = _unpack(payload, MAX_ACT_BYTES, 5 * MAX_DECISIONS)
     if type(m) is not list or len(m) not in (3, 4, 5):
         raise WireError("malformed", "act is not [tick, action, peers(, info(, rec))]")
@@ -264,7 +265,7 @@ def unpack_act(payload: bytes) -> Act:
     if not (_is_int(tick) and tick >= -1 and (action is None or (_is_int(action) and action in ACTIONS))
             and _is_int(peers) and 0 <= peers < 1 << MAX_AGENTS and (info is None or type(info) is dict)):
         raise WireError("malformed", "act fields")
-    return Act(tick, action, peers, info, _rec(m[4]) if len(m) == 5 else None)
+    return Act(tick, action, peers, info, _rec(m[4]) if len(m) == 5 and rec else None)
 
 
 # ctl ------------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ import netns
 import numpy as np
 import pytest
 
+from agentnet.replay import read_bag
 from sim.rollout import rollout
 
 CLI = [sys.executable, "-m", "agentnet.cli"]
@@ -63,10 +64,12 @@ def start_agents(net: netns.Net, model: Path, team: str, tmp: Path, zflags: list
     return procs
 
 
-def play_sim(net: netns.Net, team: str, tmp: Path, zflags: list[str], n: int, games: int, seed: int) -> dict:
+def play_sim(net: netns.Net, team: str, tmp: Path, zflags: list[str], n: int, games: int, seed: int,
+             record: Path | None = None) -> dict:
     out, log = tmp / "sim.json", tmp / "sim.log"
     p = net.hosts["s"].run([*CLI, "sim", "--team", team, "--n", str(n), "--games", str(games), "--seed", str(seed),
-                            "--json", str(out), "--start-timeout", "90", *zflags], log)
+                            "--json", str(out), "--start-timeout", "90", *zflags,
+                            *(["--record", str(record)] if record else [])], log)
     assert wait_exit(p, 180, log) == 0, log.read_text()[-3000:]
     return json.loads(out.read_text())
 
@@ -107,9 +110,14 @@ def test_lockstep_across_hosts_through_a_router(net, tiny_model, team, tmp_path)
     ep = start_router(r, tmp_path)
     zflags = ["--zenoh-mode", "client", "--connect", ep, "--no-multicast"]
     agents = start_agents(net, tiny_model, team, tmp_path, zflags)
-    res = play_sim(net, team, tmp_path, zflags, n, games, seed)
+    res = play_sim(net, team, tmp_path, zflags, n, games, seed, record=tmp_path / "bag")
     same_games_as_eval(res, tiny_model, n, games, seed)
     assert len(res["processes"]) == 3  # three agent processes, on three hosts
+    # the simulator's host recorded what the agents' links decided on theirs
+    bag = read_bag(tmp_path / "bag")
+    assert [g["captures"] for g in bag["games"]] == [g["policy"] for g in res["results"][0]["per_game"]]
+    assert sorted(bag["agents"]) == list(range(n)) and bag["manifest"]["width"] == 2
+    assert sum(len(r["decisions"]) for a in bag["agents"].values() for r in a["records"]) == res["link"]["offered"]
     for host, p in agents.items():
         assert wait_exit(p, 30, tmp_path / f"{host}.log") == 0  # the simulator's shutdown reached every host
 
