@@ -79,7 +79,7 @@ class SplitBag:
         self.files: list[dict] = []
         self.topics: dict[str, list] = {}  # name -> [msgtype, hash, message count], in order of first use
         self.conns: dict[str, Connection] = {}  # topic -> its connection (the same id in every file)
-        self.seg: McapWriter | None = None
+        self.seg: _Mcap | None = None
         self.seg_dir: Path | None = None
         self.seg_types: set[str] = set()
         self.seg_topics: set[str] = set()
@@ -93,7 +93,7 @@ class SplitBag:
             # moved into the bag when it is closed
             self.seg_dir = self.path / f".{self.path.name}_{len(self.files)}"
             self.seg_dir.mkdir()
-            self.seg = McapWriter(self.seg_dir, CompressionMode.NONE)
+            self.seg = _Mcap(self.seg_dir, CompressionMode.NONE)
             self.seg_types, self.seg_topics, self.seg_count = set(), set(), 0
             self.seg_times, self.opened = [stamp, stamp], time.monotonic()
         conn = self.conns.get(topic)
@@ -147,6 +147,32 @@ class SplitBag:
 
     def close(self) -> None:
         self.flush()
+
+
+_MESSAGE = struct.Struct("<BQHIQQ")  # an MCAP Message record: opcode, length, channel, sequence, log and publish time
+
+
+class _Mcap(McapWriter):
+    """rosbags' MCAP storage writer with a faster `write`: the same Message record, packed in one call (the
+    original's helper calls were the writer's largest cost after serializing)."""
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        cid, chunk = connection.id, self.chunk
+        if timestamp < self.message_start_time:
+            self.message_start_time = timestamp
+        if timestamp > self.message_end_time:
+            self.message_end_time = timestamp
+        if timestamp < chunk.message_start_time:
+            chunk.message_start_time = timestamp
+        if timestamp > chunk.message_end_time:
+            chunk.message_end_time = timestamp
+        self.channel_stats[cid] += 1
+        bio = chunk.bio
+        chunk.msgs[cid].append((timestamp, bio.tell()))
+        bio.write(_MESSAGE.pack(0x05, 22 + len(data), cid, 0, timestamp, timestamp))
+        bio.write(data)
+        if bio.tell() > 2**20:
+            self.close_chunk()
 
 
 @functools.cache
@@ -258,7 +284,7 @@ class BagWriter:
         self.stats: dict[int, np.ndarray] = defaultdict(lambda: np.zeros(len(COUNTED), np.int64))
         self.error: str | None = None
         self.malformed = 0  # agents' records that failed the wire checks (dropped)
-        self.busy_s = 0.0  # time spent building, serializing and writing
+        self.busy_s = 0.0  # CPU time spent building, serializing and writing
         self.messages = 0
         ts = typestore()
         self.T = ts.types
@@ -268,7 +294,7 @@ class BagWriter:
     def frame(self, f: list) -> None:
         if self.error is not None:
             return
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             kind, args = f[0], f[1:]
             if kind == "tick":
@@ -289,10 +315,10 @@ class BagWriter:
         except Exception as e:  # a full disk, say: the run goes on, its report says the bag stopped
             self.error = f"{type(e).__name__}: {e}"
             log.error("recording stopped: %s", self.error)
-        self.busy_s += time.perf_counter() - t0
+        self.busy_s += time.process_time() - t0
 
     def close(self) -> dict:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             if self.error is None:
                 self._link_stats(None)
@@ -300,7 +326,7 @@ class BagWriter:
         except Exception as e:
             self.error = self.error or f"{type(e).__name__}: {e}"
             log.error("recording: closing the bag failed: %s", self.error)
-        self.busy_s += time.perf_counter() - t0
+        self.busy_s += time.process_time() - t0
         return {"files": len(self.bag.files), "messages": self.messages, "writer_s": round(self.busy_s, 3),
                 "malformed_records": self.malformed, "error": self.error}
 
@@ -396,7 +422,7 @@ class BagWriter:
         d = r.decisions  # written even when empty: the records' numbers then show that none is missing
         label = f"decision (record {r.seq} of {r.process})"
         self._raw(f"{base}/link_decisions", ROWS, stamp,
-                  cdr_array([(label, len(d) // 5), (DECISION_LABEL, 5)], np.asarray(d, "<i4")))
+                  cdr_array([(label, len(d) // 5), (DECISION_LABEL, 5)], np.asarray(d, "<i4"), cache=False))
         if tick >= 0:
             c = self.stats[tick]
             copies = d[2::5]
@@ -446,12 +472,19 @@ def cdr_string(text: str) -> bytes:
     return ENCAPSULATION + bytes(out)
 
 
-def cdr_array(dims: list[tuple[str, int]], data) -> bytes:
+def cdr_array(dims: list[tuple[str, int]], data, cache: bool = True) -> bytes:
     """std_msgs/msg/{Int8,UInt8,Int32}MultiArray: the layout (label and size per dimension) and the data
     (bytes for the 8-bit kinds, a '<i4' array for Int32)."""
+    raw = data if isinstance(data, bytes) else data.tobytes()
+    count = len(raw) if isinstance(data, bytes) else data.size
+    dims = tuple(dims)
+    return (_layout_cached(dims) if cache else _layout(dims)) + struct.pack("<I", count) + raw
+
+
+def _layout(dims: tuple[tuple[str, int], ...]) -> bytes:
+    """The encapsulation header, the MultiArrayLayout and data_offset: everything before the data's length."""
     out = bytearray(struct.pack("<I", len(dims)))
-    stride = 1
-    strides = []
+    stride, strides = 1, []
     for _, size in reversed(dims):
         stride *= size
         strides.append(stride)
@@ -460,10 +493,11 @@ def cdr_array(dims: list[tuple[str, int]], data) -> bytes:
         _pad(out, 4)
         out += struct.pack("<II", size, st)
     _pad(out, 4)
-    raw = data if isinstance(data, bytes) else data.tobytes()
-    count = len(raw) if isinstance(data, bytes) else data.size
-    out += struct.pack("<II", 0, count)  # data_offset, then the data's length
-    return ENCAPSULATION + bytes(out) + raw
+    out += struct.pack("<I", 0)  # data_offset
+    return ENCAPSULATION + bytes(out)
+
+
+_layout_cached = functools.lru_cache(maxsize=256)(_layout)  # the layouts that recur every step
 
 
 class WorldCdr:

@@ -248,7 +248,7 @@ def _rec(r) -> Rec:
             and r[1] >= 0 and type(r[2]) is bytes and len(r[2]) <= MAX_WIDTH and type(r[3]) is bytes
             and len(r[3]) <= MAX_AGENTS and type(r[4]) is list and len(r[4]) % 5 == 0
             and len(r[4]) <= 5 * MAX_DECISIONS
-            and all(_is_int(x) and -1 <= x < 1 << 62 for x in r[4])):
+            and all(type(x) is int for x in r[4]) and (not r[4] or (min(r[4]) >= -1 and max(r[4]) < 1 << 62))):
         raise WireError("malformed", "act record fields")
     if any(c not in INBOX for c in memoryview(r[3]).cast("b")):
         raise WireError("malformed", "act record inbox code")
