@@ -1,9 +1,10 @@
 """Record a simulator run as a rosbag2 in MCAP storage, which Foxglove, PlotJuggler, rviz2 and `ros2 bag` open.
 
-The simulator hands its Recorder what happens (the world before each step, the actions, the events, and the
-record each agent's action carries: its message as sent and what its links decided, wire.Rec); a thread of
-the Recorder's own turns them into standard ROS 2 messages (rosbags serializes them to CDR, no ROS needed)
-and writes them. Topics and codes: docs/recording.md.
+The simulator hands its Recorder what happens: the world before each step, the actions, the events, and the
+record each agent's action carries (its message as sent and what its links decided, wire.Rec). The Recorder
+pipes it to a writer process (`python -m agentnet.record`, BagWriter below), which turns it into standard
+ROS 2 messages (serialized to CDR, by rosbags or by hand; no ROS needed) and writes them. Topics and codes:
+docs/recording.md.
 
 A bag is split as `ros2 bag record --max-bag-duration` splits one: a sequence of closed MCAP files in one
 folder, each listed in metadata.yaml once it is closed. A file is closed FLUSH_S after it was opened (at the
@@ -45,7 +46,7 @@ from sim.game import DT
 log = logging.getLogger("agentnet.record")
 FLUSH_S = 1.0  # a file of the bag is closed (and readable) this long after it was opened, at the next step
 DT_NS = round(DT * 1e9)  # lockstep: the stamp of one tick
-STORE = Stores.ROS2_JAZZY  # message definitions and type hashes of this distribution (the current LTS's)
+STORE = Stores.ROS2_JAZZY  # message definitions and type hashes of this distribution (an LTS)
 
 WORLD = "visualization_msgs/msg/MarkerArray"
 STRING = "std_msgs/msg/String"
