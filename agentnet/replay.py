@@ -153,6 +153,7 @@ def picture(bags: list[tuple[str, dict]], path: Path, game: int = 0) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from agentnet.demo import shown
     from sim.plot import plot_game
 
     fig = Figure(figsize=(6 * len(bags), 6.6))
@@ -167,7 +168,7 @@ def picture(bags: list[tuple[str, dict]], path: Path, game: int = 0) -> Path:
                  + ("" if g["complete"] else " (cut short)"))
         plot_game(as_traj(g), game=0, ax=fig.add_subplot(1, len(bags), k + 1), title=title)
     model = ((bags[0][1].get("scenario") or {}).get("scenario") or {}).get("model") or ""
-    fig.suptitle(f"agentnet replay{': ' + str(model) if model else ''}")
+    fig.suptitle(f"agentnet replay{': ' + shown(model) if model else ''}")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90, bbox_inches="tight")
