@@ -44,7 +44,8 @@ class Protocol:
 
     mode: str = "lockstep"
     comm_deadline_s: float = 0.5
-    max_age: int = 0  # realtime: use a teammate's message up to this many ticks old
+    max_age: int = 0  # use a teammate's message up to this many ticks old
+    tick_ms: float = 20.0  # lockstep: what a tick stands for; link delays count in ticks of it
 
 
 class Agent:
@@ -82,6 +83,7 @@ class Agent:
         self.cpu0: float | None = None  # process CPU time at the run's first observation
         self.last_tick = self.game = -1
         self.box: dict[int, dict[int, bytes]] = {}  # tick -> sender -> message (pruning touches a few ticks)
+        self.later: dict[int, dict[int, int]] = {}  # lockstep: tick -> sender -> the tick its delayed message is read
         self.starts: list[tuple[int, int]] = []  # (first tick, game index) of the latest games, newest last
         self.inbound.clear()
         self.lost: dict[int, dict[int, int]] = {}  # tick -> sender whose message was lost -> why (wire.INBOX code)
@@ -191,7 +193,10 @@ class Agent:
             mode = m.get("mode", "lockstep")
             if mode not in ("lockstep", "realtime"):
                 raise ValueError(f"mode {mode!r}")
-            proto = Protocol(mode, float(m.get("comm_deadline_ms", 500)) / 1000.0, int(m.get("max_age", 0)))
+            proto = Protocol(mode, float(m.get("comm_deadline_ms", 500)) / 1000.0, int(m.get("max_age", 0)),
+                             float(m.get("tick_ms", 20.0)))
+            if not proto.tick_ms > 0 or proto.max_age < 0:
+                raise ValueError(f"tick_ms {proto.tick_ms}, max_age {proto.max_age}")
             base = LinkSpec.from_dict({**self.cli_link.to_dict(), **m.get("link", {})}, "ctl.link")
             rules = check_rules(list(m.get("links", [])), "ctl.links")
             seed = m.get("link_seed", self.inbound.seed)
@@ -341,6 +346,8 @@ class Agent:
         oldest = tick - self.proto.max_age
         for t in [t for t in self.box if t < oldest]:
             del self.box[t]
+        for t in [t for t in self.later if t < oldest]:
+            del self.later[t]
         for t in [t for t in self.lost if t < tick]:
             del self.lost[t]
         for t in [t for t in self.in_range if t < oldest]:
@@ -357,6 +364,17 @@ class Agent:
             self.drop("stale" if tick <= self.last_tick else "future", f"msg from {s} tick {tick}")
             return
         game, step = self.game_step(tick)
+        if self.proto.mode == "lockstep":  # latency in ticks: the message is read k ticks after its own
+            k = self.inbound.arrival(s, game, step, tick, self.proto.tick_ms)
+            if k is None:
+                self.drop("link_drop", f"msg from {s} tick {tick}")
+                self._lose(s, tick, DROPPED)
+            else:
+                if k:
+                    self.later.setdefault(tick, {})[s] = tick + k
+                    self._lose(s, tick, LATE)  # not lost: on its way, so not awaited at its own tick
+                self._deliver(s, tick, m)
+            return
         now = self.inbound.offer(s, game, step, tick, m, arrived)
         if now is None:
             self.drop("link_drop", f"msg from {s} tick {tick}")
@@ -425,7 +443,15 @@ class Agent:
         return self.obs is not None and (not self.waiting or now >= self.deadline)
 
     def _heard(self, s: int, box: dict[int, bytes]) -> bytes | None:
-        """s's message for this tick (box: this tick's messages), or in realtime its newest within max_age."""
+        """s's message for this tick (box: this tick's messages), or in realtime its newest within max_age; in
+        lockstep, the freshest that has arrived (sim.link.Freshest), within max_age and this game."""
+        if self.proto.mode == "lockstep":
+            first = self.tick - self.game_step(self.tick)[1]
+            for t in range(self.tick, max(self.tick - self.proto.max_age, first) - 1, -1):
+                m = self.box.get(t, {}).get(s)
+                if m is not None and self.later.get(t, {}).get(s, t) <= self.tick:
+                    return m
+            return None
         m = box.get(s)
         if m is not None or not self.proto.max_age:
             return m
@@ -451,7 +477,8 @@ class Agent:
             elif s not in lost:
                 self.drop("missed", f"msg from {s} tick {self.tick}: deadline")
             if codes is not None and s != self.id:
-                codes[s] = (READ if s in box else READ_OLDER) if m is not None else lost.get(s, MISSED)
+                fresh = s in box and self.later.get(self.tick, {}).get(s, self.tick) <= self.tick
+                codes[s] = (READ if fresh else READ_OLDER) if m is not None else lost.get(s, MISSED)
             if self.dist is not None and s != self.id and s < len(self.dist):
                 k = min(int(self.dist[s] / BIN), BINS - 1)
                 self.bins[0, k] += 1

@@ -187,6 +187,7 @@ def sim(
     comm_deadline_ms: Annotated[float, _play("comm_deadline_ms")] = PLAY["comm_deadline_ms"].default,
     act_deadline_ms: Annotated[float, _play("act_deadline_ms")] = PLAY["act_deadline_ms"].default,
     max_age: Annotated[int, _play("max_age")] = PLAY["max_age"].default,
+    tick_ms: Annotated[float, _play("tick_ms")] = PLAY["tick_ms"].default,
     max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
     drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
     jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
@@ -208,7 +209,7 @@ def sim(
     cfg = SimConfig(team=team, n=n, games=games, seed=seed, fov=fov, first_index=first_index,
                     mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
                     start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
-                    max_age=max_age, max_steps=max_steps, link=link.to_dict(), record=traj is not None,
+                    max_age=max_age, tick_ms=tick_ms, max_steps=max_steps, link=link.to_dict(), record=traj is not None,
                     bag=str(record) if record else None)
     if (spec := _radio(radio)) is not None:
         cfg.radio = spec.to_dict()

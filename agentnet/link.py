@@ -133,6 +133,14 @@ class Inbound:
                 heapq.heappush(self.pending, (arrived + d, next(self.order), sender, tick, msg))
         return now
 
+    def arrival(self, sender: int, game: int, step: int, tick: int, tick_ms: float) -> int | None:
+        """Latency in ticks (lockstep): sender's message of `tick` is read `k` ticks later (its first copy;
+        model.ticks_of); None when its link loses it. No timer: the tick it is read at is the agent's to keep."""
+        copies = self.link(sender).offer(game, step)
+        if self.log is not None:
+            self.log.append((sender, tick, copies))
+        return min(model.ticks_of(d, tick_ms) for d in copies) if copies else None
+
     def next_due(self) -> float:
         return self.pending[0][0] if self.pending else float("inf")
 

@@ -27,6 +27,8 @@ def summary(res: dict) -> str:
     lines.append(f"speed: {_f(res.get('steps_per_s'), '.0f')} steps/s, step latency p50 {_f(res.get('p50_ms'))} ms, "
                  f"p99 {_f(res.get('p99_ms'))} ms, {res.get('steps')} steps")
     lines.append(link_line(res))
+    for w in res.get("warnings", []):
+        lines.append(f"WARNING: {w}")
     if res.get("drops"):
         lines.append("drops: " + ", ".join(f"{k} {v}" for k, v in res["drops"].items()))
     for f in res.get("faults", []):
@@ -52,4 +54,5 @@ def table(rows: list[tuple[str, dict]]) -> str:
                    f"{_f(r['ratio']):>6} {_f(ln.get('configured_drop_rate'), '.3f'):>9} "
                    f"{_f(ln.get('measured_drop_rate'), '.3f'):>9} {_f(res.get('steps_per_s'), '.0f'):>8} "
                    f"{_f(res.get('p99_ms'), '.1f'):>7} {_f(res.get('bytes_per_msg'), '.1f'):>6}")
+    out += [f"WARNING ({label}): {w}" for label, res in rows for w in res.get("warnings", [])]
     return "\n".join(out)

@@ -41,7 +41,10 @@ class Play:
     # that break reproducibility.
     comm_deadline_ms: float = option(500.0, "how long agents wait for their teammates' messages", gt=0)
     act_deadline_ms: float = option(2000.0, "lockstep: how long the simulator waits for actions", gt=0)
-    max_age: int = option(0, "realtime: the oldest usable teammate message, in ticks", min=0)
+    max_age: int = option(0, "the oldest teammate message an agent reads, in ticks (its freshest that has arrived)",
+                          min=0)
+    tick_ms: float = option(20.0, "lockstep: what one tick stands for, in ms; a message the link delays by L ms "
+                            "is read at the first tick at or after L", gt=0)
     max_steps: int = option(int(round(MAX_TIME / DT)), f"a game's time limit, in steps of dt = {DT}", min=1)
 
 

@@ -39,6 +39,7 @@ log = logging.getLogger("agentnet.sim")
 BLOCK = zenoh.CongestionControl.BLOCK  # observations, actions and ctl are never dropped under load
 
 STATE_EVERY_S = 0.5  # while waiting for agents, the ctl snapshot is re-sent this often
+MISSED_WARN = 0.01  # a run where more of the awaited actions missed their tick says so (report, summary)
 
 
 @dataclass(kw_only=True)
@@ -101,6 +102,7 @@ class SimService:
         self.ctl_seq = 0  # seq of the latest state snapshot
         self.drops: Counter = Counter()
         self.missing: Counter = Counter()  # agent -> ticks it gave no action in time
+        self.awaited_total = 0  # actions awaited over the run (one per live agent in play per tick)
         self.events: list[dict] = []
         self.faults: list[dict] = []
         self.need_state = False
@@ -194,7 +196,7 @@ class SimService:
         c = self.cfg
         self.need_state = False
         self.ctl_seq = self._ctl("state", run=self.run_id, mode=c.mode, comm_deadline_ms=c.comm_deadline_ms,
-                                 max_age=c.max_age, link=self.link, links=self.links,
+                                 max_age=c.max_age, tick_ms=c.tick_ms, link=self.link, links=self.links,
                                  link_seed=c.seed if c.link_seed is None else c.link_seed,
                                  game_start=self.game_start, radio=c.radio, record=self.bag is not None)
 
@@ -397,6 +399,7 @@ class SimService:
         with self.cv:  # the counters and events are shared with the callbacks: updated under this one lock
             acts = dict(self.acts)
             missing = self.awaited - set(acts)
+            self.awaited_total += len(self.awaited)
             self.awaited = set()
             if missing:
                 self.drops["missing_act"] += len(missing)
@@ -460,6 +463,7 @@ class SimService:
         lat_ms = np.asarray(lat) * 1000.0 if lat else np.zeros(1)
         offered = tot["link_offered"]
         malformed_reasons = ("malformed", "oversized", "width", "unknown_id", "own_id")
+        missed = sum(self.missing.values())
         width = widths[0] if len(widths) == 1 else widths
         return {
             "model": models[0] if len(models) == 1 else models,
@@ -487,6 +491,9 @@ class SimService:
             "malformed": sum(drops[r] for r in malformed_reasons),
             "drops": dict(sorted(drops.items())),
             "missing_acts": {str(i): n for i, n in sorted(self.missing.items())},
+            # the share of awaited actions that missed their tick: above MISSED_WARN, a run measures compute
+            "missed_action_share": missed / self.awaited_total if self.awaited_total else 0.0,
+            "warnings": _warnings(c.mode, missed, self.awaited_total),
             "link": {
                 "configured": self.cfg.link, "rules": self.cfg.links,
                 "offered": offered, "dropped": tot["link_dropped"], "duplicated": tot["link_duplicated"],
@@ -508,6 +515,16 @@ class SimService:
             "earlier_agents": self.earlier,
             "processes": _processes(self.info, reps),
         }
+
+
+def _warnings(mode: str, missed: int, awaited: int) -> list[str]:
+    """What the report must say about the run's own trustworthiness."""
+    if not awaited or missed / awaited <= MISSED_WARN:
+        return []
+    why = ("the machine did not keep up with rate_hz, so the captures measure missed compute as much as "
+           "the links; lower --rate or use lockstep" if mode == "realtime" else
+           "agents missed act_deadline_ms; the captures measure that as much as the links")
+    return [f"{100 * missed / awaited:.1f} % of actions missed their tick ({missed} of {awaited}): {why}"]
 
 
 def _manifest(info: dict[int, dict]) -> dict | None:

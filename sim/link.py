@@ -158,6 +158,65 @@ class TeamLinks:
         """(B', N, N) bool [receiver, sender]: the messages of `step` that arrive (own always)."""
         return self.eye | ~self.lost(step, rows)
 
+    def _delay(self, step: int, copy: int, rows) -> np.ndarray:
+        """Link._delay for every link at once (the same float operations, so the same values)."""
+        s = self.spec
+        d = np.full(self.key[rows].shape, float(s.latency_ms))
+        if s.jitter_ms:
+            d = d + (2.0 * self._u(step, JITTER + copy, rows) - 1.0) * s.jitter_ms
+        if s.reorder:
+            d = np.where(self._u(step, REORDER + copy, rows) < s.reorder, d + s.reorder_ms, d)
+        return np.maximum(d, 0.0) / 1000.0
+
+    def arrival(self, step: int, tick_ms: float, rows=slice(None)) -> np.ndarray:
+        """(B', N, N) int [receiver, sender]: in how many ticks the message of `step` arrives (its first
+        copy, ticks_of), -1 when it is lost; own: 0."""
+        lost = self.lost(step, rows)
+        k = np.zeros(lost.shape, np.int64)
+        if not self.spec.instant:
+            d = self._delay(step, 0, rows)
+            if self.spec.duplicate:
+                dup = self._u(step, DUPLICATE, rows) < self.spec.duplicate
+                d = np.where(dup, np.minimum(d, self._delay(step, 1, rows)), d)
+            k = ticks_of(d, tick_ms)
+        return np.where(self.eye, 0, np.where(lost, -1, k))
+
+
+def ticks_of(delay_s, tick_ms: float):
+    """Latency in ticks: a message delayed by `delay_s` seconds is read at the first tick at or after it,
+    counted from the tick it was sent (0: that tick). The same for floats and arrays."""
+    x = np.ceil(np.asarray(delay_s, dtype=np.float64) * 1000.0 / tick_ms - 1e-9).astype(np.int64)
+    return x if x.ndim else int(x)
+
+
+class Freshest:
+    """Latency in ticks, for a team in B games: which step's message each receiver reads from each sender.
+
+    The message of step t that arrives k ticks later can be read from step t + k on, for as long as it is at
+    most `max_age` steps old; of those, the freshest is read (as a runtime agent does)."""
+
+    NEVER = np.iinfo(np.int64).max
+
+    def __init__(self, max_age: int):
+        if max_age < 0:
+            raise ValueError(f"max_age must be >= 0, got {max_age}")
+        self.max_age = max_age
+        self.ready: dict[int, np.ndarray] = {}  # sent step -> (B, N, N) the step it can be read from
+
+    def add(self, step: int, arrival: np.ndarray) -> None:
+        """The messages of `step` (TeamLinks.arrival for every game, -1: lost)."""
+        self.ready[step] = np.where(arrival >= 0, step + arrival, self.NEVER)
+        for t in [t for t in self.ready if t < step - self.max_age]:
+            del self.ready[t]
+
+    def heard(self, step: int, rows=slice(None)) -> np.ndarray:
+        """(B', N, N) int: the sent step of the message each receiver reads at `step`, -1 for none."""
+        out = None
+        for t in sorted(self.ready):  # oldest first: a fresher message that is in overrides it
+            ok = self.ready[t][rows] <= step
+            out = np.where(ok, t, -1 if out is None else out)
+        return out
+
 
 # One link, one message at a time ----------------------------------------------------------------------
 
@@ -205,6 +264,11 @@ class Link:
         if s.reorder and uniform(key, step, REORDER + copy) < s.reorder:
             d += s.reorder_ms
         return max(d, 0.0) / 1000.0
+
+    def arrival(self, game: int, step: int, tick_ms: float) -> int:
+        """TeamLinks.arrival for this one link: ticks until the message of `step` is read, -1 when lost."""
+        c = self.copies(game, step)
+        return min(ticks_of(d, tick_ms) for d in c) if c else -1
 
     def copies(self, game: int, step: int) -> tuple[float, ...]:
         if self.lost(game, step):

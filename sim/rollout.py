@@ -9,7 +9,7 @@ import numpy as np
 
 from sim.expert import expert_actions
 from sim.game import DT, MAX_TIME, State, initial_states, step
-from sim.link import LinkSpec, TeamLinks
+from sim.link import Freshest, LinkSpec, TeamLinks
 from sim.observe import Observation, check_fov, observe
 from sim.oneonone import EPS
 from sim.radio import RadioSpec, TeamRadio
@@ -36,12 +36,16 @@ def expert_policy(s: State, eps: float = EPS) -> np.ndarray:
 def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
          max_time: float = MAX_TIME, record: bool = False, eps: float = EPS,
          link: LinkSpec | None = None, link_seed: int = 0, indices=None, radio: RadioSpec | None = None,
-         width: int = 1) -> Result:
+         width: int = 1, tick_ms: float | None = None, max_age: int = 0) -> Result:
     """Play the games in `state` to the end. `policy` is "expert" (full state) or a
     team-level callable on observations. Finished games leave the batch, so cost follows
     the games still running. With `link` and/or `radio`, each step's observations say which messages
     arrive (Observation.heard: sim.link's and sim.radio's draws for game `indices[g]` under `link_seed`;
-    `width`, the message's bytes, sizes the radio's frame)."""
+    `width`, the message's bytes, sizes the radio's frame). With `tick_ms`, the link's delays count in
+    ticks of that many ms (sim.link.Freshest): each receiver reads the freshest message of each sender that
+    has arrived and is at most `max_age` steps old (Observation.heard_step)."""
+    if tick_ms is not None and not (np.isfinite(tick_ms) and tick_ms > 0):
+        raise ValueError(f"tick_ms must be > 0, got {tick_ms}")
     check_fov(fov)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0, got {dt}")
@@ -57,8 +61,10 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     live = np.flatnonzero(~state.done)
     games, n = (np.arange(G) if indices is None else np.asarray(indices)), state.phi.shape[1]
     links = None  # a link that loses nothing needs no masks: every message arrives
-    if link is not None and link.drop and not isinstance(policy, str):
+    latency = tick_ms is not None and link is not None and not link.instant
+    if link is not None and (link.drop or latency) and not isinstance(policy, str):
         links = TeamLinks(link, link_seed, games, n)
+    fresh = Freshest(max_age) if latency or (tick_ms is not None and max_age) else None
     radios = None
     if radio is not None and not isinstance(policy, str):
         radios = TeamRadio(radio, link_seed, games, n, width)
@@ -71,11 +77,19 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
             act = expert_policy(s, eps)
         else:
             obs = observe(s.phi, s.d_alive, s.p, s.i_alive, fov)
-            if links is not None:
-                obs.heard = links.heard(t, live)
-            if radios is not None:  # the radio and the link must both let a message through
-                r = radios.heard(t, s.phi, live)
-                obs.heard = r if obs.heard is None else obs.heard & r
+            if fresh is not None:  # latency in ticks: this step's messages join those on their way
+                arr = links.arrival(t, tick_ms) if links is not None else np.zeros((G, n, n), np.int64)
+                if radios is not None:  # the radio decides at the step a message is sent
+                    arr[live] = np.where(radios.heard(t, s.phi, live), arr[live], -1)
+                fresh.add(t, arr)
+                obs.heard_step = fresh.heard(t, live)
+                obs.heard = obs.heard_step >= 0
+            else:
+                if links is not None:
+                    obs.heard = links.heard(t, live)
+                if radios is not None:  # the radio and the link must both let a message through
+                    r = radios.heard(t, s.phi, live)
+                    obs.heard = r if obs.heard is None else obs.heard & r
             obs.step, obs.rows, obs.memory = t, live, memory
             act = np.asarray(policy(obs))
         step(s, act, dt, eps)
@@ -95,7 +109,7 @@ def rollout(n: int, seed: int, games: int | None = None, indices=None,
             policy: Policy | str = "expert", fov: int = 360, dt: float = DT,
             max_time: float = MAX_TIME, record: bool = False, eps: float = EPS,
             link: LinkSpec | None = None, link_seed: int | None = None, radio: RadioSpec | None = None,
-            width: int = 1) -> Result:
+            width: int = 1, tick_ms: float | None = None, max_age: int = 0) -> Result:
     """Play seeded n vs n games (indices 0..games-1, or `indices`) to the end; with `link` and `radio`,
     messages go through sim.link's links and sim.radio's radio, seeded by `link_seed` (default: the game
     seed, as the runtime does)."""
@@ -104,4 +118,4 @@ def rollout(n: int, seed: int, games: int | None = None, indices=None,
             raise ValueError("give games >= 0 or indices")
         indices = np.arange(games)
     return play(initial_states(n, seed, indices), policy, fov, dt, max_time, record, eps, link,
-                seed if link_seed is None else link_seed, indices, radio, width)
+                seed if link_seed is None else link_seed, indices, radio, width, tick_ms, max_age)

@@ -97,3 +97,106 @@ def test_lockstep_with_bursty_drop_plays_trainer_evals_games(tiny_model, team, t
     np.testing.assert_array_equal(run["traj"]["phi"], lossy.traj["phi"])
     assert lossy.traj["phi"].shape != clean.traj["phi"].shape or not np.array_equal(lossy.traj["phi"],
                                                                                      clean.traj["phi"])
+
+
+# Latency in ticks ----------------------------------------------------------------------------------------
+
+DELAYED = [LinkSpec(latency_ms=50.0, jitter_ms=30.0), LinkSpec(drop=0.3, latency_ms=20.0, jitter_ms=20.0,
+                                                                duplicate=0.3, reorder=0.2, reorder_ms=40.0),
+           LinkSpec(drop=0.3, loss="gilbert", burst=3.0, jitter_ms=10.0)]
+
+
+@pytest.mark.parametrize("spec", DELAYED, ids=["jitter", "everything", "gilbert"])
+def test_arrival_in_ticks_is_the_same_batched_and_per_message(spec):
+    games, n, steps, seed, tick_ms = [0, 5], 4, 40, 3, 20.0
+    links = TeamLinks(spec, seed, games, n)
+    batched = np.stack([links.arrival(t, tick_ms) for t in range(steps)])  # (T, B, N, N)
+    for b, g in enumerate(games):
+        for r in range(n):
+            for s in range(n):
+                want = [0] * steps if s == r else [Link(spec, seed, s, r).arrival(g, t, tick_ms) for t in range(steps)]
+                assert batched[:, b, r, s].tolist() == want
+    assert (batched >= -1).all() and (batched.max() > 0) and (batched[:, :, 1, 1] == 0).all()
+    if spec.drop:
+        assert (batched == -1).any()
+    if spec.latency_ms == 50.0:  # 20 to 80 ms: read 2 to 4 ticks later (the first tick at or after L)
+        off = batched[:, :, ~np.eye(n, dtype=bool)]
+        assert off.min() == 2 and off.max() == 4
+
+
+def test_ticks_of_counts_the_first_tick_at_or_after_the_delay():
+    from sim.link import ticks_of
+
+    assert [ticks_of(d, 20.0) for d in (0.0, 0.001, 0.019, 0.020, 0.0200001, 0.059)] == [0, 1, 1, 1, 2, 3]
+    np.testing.assert_array_equal(ticks_of(np.array([0.0, 0.02, 0.021]), 20.0), [0, 1, 2])
+
+
+def test_freshest_reads_the_newest_message_that_has_arrived_within_max_age():
+    from sim.link import Freshest
+
+    f = Freshest(max_age=3)
+
+    def arr(k):  # one game, receiver 0 hears sender 1 with delay k ticks (-1: lost)
+        return np.array([[[0, k], [0, 0]]])
+
+    seen = []
+    for t, k in enumerate([2, 0, -1, 3, 1, -1, -1, -1, -1]):
+        f.add(t, arr(k))
+        seen.append(int(f.heard(t)[0, 0, 1]))
+        assert f.heard(t)[0, 0, 0] == t  # an agent's own message: always this step's
+    # step 0's message is read from step 2 on, step 1's at once; step 3's (3 ticks) would be read at 6, but step
+    # 4's (1 tick) is fresher and in at 5; at 8, step 4's is 4 steps old: nothing
+    assert seen == [-1, 1, 1, 1, 1, 4, 4, 4, -1]
+
+
+def test_eval_with_latency_reads_older_messages_and_is_reproducible(tiny_model, tmp_path):
+    n, games, seed = 4, 3, 2
+    m = load_model(tiny_model)
+    pol = team_policy(m.psi, m.mu)
+    base = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True)
+    # no delay and max_age 0: ticks change nothing
+    same = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=LinkSpec(),
+                   tick_ms=20.0, max_age=0)
+    np.testing.assert_array_equal(same.traj["phi"], base.traj["phi"])
+    spec = LinkSpec(latency_ms=40.0, jitter_ms=30.0)
+    late = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=spec, tick_ms=20.0,
+                   max_age=4)
+    again = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=spec, tick_ms=20.0,
+                    max_age=4)
+    np.testing.assert_array_equal(late.traj["phi"], again.traj["phi"])
+    assert late.traj["phi"].shape != base.traj["phi"].shape or not np.array_equal(late.traj["phi"], base.traj["phi"])
+
+    out = tmp_path / "eval.json"
+    r = CliRunner().invoke(trainer_app, ["eval", "--model", str(tiny_model), "--sizes", str(n), "--games", str(games),
+                                         "--seed", str(seed), "--latency-ms", "40", "--jitter-ms", "30", "--max-age",
+                                         "4", "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    res = json.loads(out.read_text())
+    assert res["tick_ms"] == 20.0 and res["max_age"] == 4 and res["link"]["latency_ms"] == 40.0
+    lat = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, link=spec, tick_ms=20.0, max_age=4)
+    assert [g["policy"] for g in res["results"][0]["per_game"]] == lat.captures.tolist()
+    bad = CliRunner().invoke(trainer_app, ["eval", "--model", "engineered", "--sizes", "3", "--games", "1",
+                                           "--latency-ms", "40"])
+    assert bad.exit_code == 2 and "learned models" in bad.output
+
+
+def test_lockstep_with_latency_in_ticks_plays_trainer_evals_games(tiny_model, team):
+    """Delays of 10-70 ms at 20 ms ticks, duplicates, reordering and drop: each agent process reads the freshest
+    message that has arrived, up to 4 ticks old, and the launch plays the games `trainer eval` plays."""
+    n, games, seed = 4, 3, 8
+    link = {"drop": 0.2, "latency_ms": 40.0, "jitter_ms": 30.0, "duplicate": 0.2, "reorder": 0.1, "reorder_ms": 20.0}
+    sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link,
+                "max_age": 4, "tick_ms": 20.0}, f"{team}.toml")
+    run = launch(sc, record=True)
+    m = load_model(tiny_model)
+    ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
+                  link=LinkSpec(**link), tick_ms=20.0, max_age=4)
+    assert [g["policy"] for g in run["results"][0]["per_game"]] == ref.captures.tolist()
+    assert run["traj"]["phi"].shape == ref.traj["phi"].shape
+    np.testing.assert_array_equal(run["traj"]["phi"], ref.traj["phi"])
+    assert run["missing_acts"] == {} and run["drops"].get("late", 0) == 0  # delays are ticks, not losses
+    assert run["link"]["dropped"] > 0 and run["link"]["duplicated"] > 0
+    # ... and not the games of a link without delays
+    quick = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
+                    link=LinkSpec(drop=0.2), tick_ms=20.0, max_age=4)
+    assert quick.traj["phi"].shape != ref.traj["phi"].shape or not np.array_equal(quick.traj["phi"], ref.traj["phi"])

@@ -16,6 +16,7 @@ import pytest
 from agentnet import wire
 from agentnet.launcher import launch
 from agentnet.model import load_model
+from agentnet.report import summary
 from agentnet.scenario import parse
 from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
 from sim.rollout import rollout
@@ -55,18 +56,31 @@ def test_lockstep_reproduces_trainer_eval_and_drop_is_measured(tiny_model, team)
     assert ln["configured_drop_rate"] == pytest.approx(0.3)
     assert abs(ln["measured_drop_rate"] - 0.3) < 4 * sigma
     assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
+    assert clean["missed_action_share"] == 0.0 and clean["warnings"] == []
+
+
+def test_realtime_run_that_misses_its_ticks_says_so(tiny_model, team):
+    # 2 kHz: no agent process on this machine answers within half a millisecond every time
+    rep = launch(scenario(tiny_model, team, n=3, games=1, seed=1, mode="realtime", rate_hz=2000.0, max_steps=300))
+    share = rep["missed_action_share"]
+    assert 0.01 < share <= 1.0 and sum(rep["missing_acts"].values()) > 0.01 * rep["steps"]
+    (warning,) = rep["warnings"]
+    assert f"{100 * share:.1f} % of actions missed their tick" in warning and "rate" in warning
+    assert f"WARNING: {warning}" in summary(rep)
 
 
 def test_bursty_delayed_duplicated_links(tiny_model, team):
     link = {"loss": "gilbert", "burst": 3.0, "latency_ms": 3.0, "jitter_ms": 2.0, "duplicate": 0.2}
-    rep = launch(scenario(tiny_model, team, n=4, games=2, max_steps=80, link=link, sweep={"drop": [0.2, 0.6]}))
+    rep = launch(scenario(tiny_model, team, n=4, games=2, max_steps=80, link=link, max_age=2,
+                          sweep={"drop": [0.2, 0.6]}))
     for r, p in zip(rep["runs"], (0.2, 0.6), strict=True):
         ln = r["link"]
         assert abs(ln["measured_drop_rate"] - p) < 0.08, ln
         delivered_copies = ln["offered"] - ln["dropped"]
         assert ln["duplicated"] == pytest.approx(0.2 * delivered_copies, rel=0.25)
-        assert r["drops"]["duplicate"] > 0  # the second copy is recognised and dropped
-        assert r["p50_ms"] > 1.0  # messages really wait for their latency
+        # 1-5 ms at 20 ms ticks: a message that gets through is read from the tick after its own on (the same
+        # one again while the next is lost, up to max_age), never lost as late
+        assert r["msgs_delivered"] > 0.5 * delivered_copies and r["drops"].get("late", 0) == 0
 
 
 def test_kill_restart_and_join(tiny_model, team):

@@ -81,6 +81,12 @@ def eval_(
     drop: float = typer.Option(0.0, help="Probability that a teammate's message is lost, per receiver."),
     loss: str = typer.Option("independent", help="Loss model: independent, or gilbert (bursts of losses)."),
     burst: float = typer.Option(1.0, help="gilbert: mean length of a loss burst, in messages."),
+    latency_ms: float = typer.Option(0.0, "--latency-ms", help="Message delay, ms (counted in ticks of --tick-ms)."),
+    jitter_ms: float = typer.Option(0.0, "--jitter-ms", help="The delay is uniform in latency +- jitter, ms."),
+    tick_ms: float = typer.Option(20.0, "--tick-ms", help="How long one step stands for, ms: a message delayed "
+                                  "by L ms is read at the first step at or after L (50 Hz: 20)."),
+    max_age: int = typer.Option(0, "--max-age", help="The oldest teammate message an agent reads, in steps "
+                                "(its freshest one that has arrived)."),
     radio: str = typer.Option("", help="A radio between teammates (sim.radio): disc:R (delivered within chord "
                               "distance R, e.g. disc:0.7), disc:LO-HI (a range per game), or "
                               "pathloss[:name=value,...]. Empty: every teammate in range."),
@@ -93,8 +99,10 @@ def eval_(
 ):
     """Closed-loop games to the end, the policy and the expert on the same seeded games.
 
-    Message loss is drawn by the project's one link model (sim.link), seeded by --seed as `agentnet sim`
-    seeds its links, so a lockstep run with the same --drop/--loss/--burst plays these very games."""
+    Message loss and delay are drawn by the project's one link model (sim.link), seeded by --seed as
+    `agentnet sim` seeds its links, so a lockstep run with the same --drop/--loss/--burst plays these very
+    games. With --latency-ms, --jitter-ms or --max-age, each agent reads the freshest message of each
+    teammate that has arrived, up to --max-age steps old (docs/training.md)."""
     import torch
 
     torch.set_num_threads(max(1, threads))
@@ -110,7 +118,16 @@ def eval_(
         sz = parse_sizes(sizes)
         if games < 1:
             raise ValueError(f"--games must be >= 1, got {games}")
-        link = LinkSpec(drop=drop, loss=loss, burst=burst).validate("--link")
+        link = LinkSpec(drop=drop, loss=loss, burst=burst, latency_ms=latency_ms,
+                        jitter_ms=jitter_ms).validate("--link")
+        if not tick_ms > 0:
+            raise ValueError(f"--tick-ms must be > 0, got {tick_ms}")
+        if max_age < 0:
+            raise ValueError(f"--max-age must be >= 0, got {max_age}")
+        stale = bool(latency_ms or jitter_ms or max_age)
+        if stale and model in ("engineered", "flood"):
+            raise ValueError(f"--latency-ms, --jitter-ms and --max-age are played by learned models; {model} "
+                             "reads each step's own angles")
         radio_spec = radio_parse(radio) if radio else None
         if fov is not None and fov not in (360, 180):
             raise ValueError(f"--fov must be 360 or 180, got {fov}")
@@ -141,12 +158,14 @@ def eval_(
         policy = model
     try:
         for n in track(sz, description=f"eval {model}"):
-            rows += evaluate(policy, f, [n], games, seed, link=link, radio=radio_spec, width=w, pool=pool, jobs=jobs)
+            rows += evaluate(policy, f, [n], games, seed, link=link, radio=radio_spec, width=w, pool=pool, jobs=jobs,
+                             tick_ms=tick_ms if stale else None, max_age=max_age)
     finally:
         if pool is not None:
             pool.shutdown()
     res = {"model": model, "fov": f, "width": width, "comm_dropout": comm, "drop": drop, "seed": seed,
-           "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None, "results": rows}
+           "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
+           "tick_ms": tick_ms if stale else None, "max_age": max_age, "results": rows}
     where = f", radio {radio_spec.label()}" if radio_spec else ""
     t = Table("n", "expert", "policy", "ratio",
               title=f"{model} (fov {f}, drop {drop}{where}, seed {seed}, {games} games)")

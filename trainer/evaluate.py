@@ -53,6 +53,8 @@ def team_policy(psi: Callable, mu: Callable, relay: bool = False, width: int = 1
         heard = np.broadcast_to(obs.agent_mask[:, None, :], (B, N, N)).copy()  # (B, recv, send)
         if obs.heard is not None:
             heard &= obs.heard
+        if relay and obs.heard_step is not None:
+            raise ValueError("a relay model does not yet play with latency in ticks (--latency-ms, --max-age)")
         if relay:
             mem = obs.memory if obs.memory is not None else {}
             rows = np.arange(B) if obs.rows is None else obs.rows
@@ -69,11 +71,38 @@ def team_policy(psi: Callable, mu: Callable, relay: bool = False, width: int = 1
         else:
             msg = psi(own, intr, seen)  # (K, w) uint8
         w = msg.shape[-1]
-        team = msg.reshape(B, 1, N, w).expand(B, N, N, w).reshape(K, N, w)
-        act = mu(own, intr, seen, team.contiguous(), torch.from_numpy(heard).reshape(K, N))
+        if obs.heard_step is None:
+            team = msg.reshape(B, 1, N, w).expand(B, N, N, w)
+        else:
+            team = _stale(obs, msg.reshape(B, N, w))
+        act = mu(own, intr, seen, team.reshape(K, N, w).contiguous(), torch.from_numpy(heard).reshape(K, N))
         return np.where(obs.agent_mask, act.numpy().reshape(B, N), 0)
 
     return policy
+
+
+def _stale(obs: Observation, said: torch.Tensor) -> torch.Tensor:
+    """Latency in ticks: (B, N_recv, N_send, w), what each receiver reads from each sender, the message of the
+    step obs.heard_step names (kept in obs.memory; zeros where it is -1, which mu masks anyway)."""
+    B, N, w = said.shape
+    rows = np.arange(B) if obs.rows is None else obs.rows
+    hist = obs.memory.setdefault("said", {}) if obs.memory is not None else {}
+    if obs.step == 0:
+        hist.clear()
+    full = torch.zeros(int(rows.max()) + 1, N, w, dtype=said.dtype)
+    full[torch.from_numpy(rows)] = said
+    hist[obs.step] = full
+    used = obs.heard_step[obs.heard_step >= 0]
+    oldest = int(used.min()) if used.size else obs.step
+    for t in [t for t in hist if t < oldest]:  # no receiver will read them again (they only get older)
+        del hist[t]
+    team = torch.zeros(B, N, N, w, dtype=said.dtype)
+    step = torch.from_numpy(obs.heard_step)
+    idx = torch.from_numpy(rows)
+    for t in np.unique(used).tolist():
+        sel = step == t  # (B, N, N)
+        team[sel] = hist[t][idx].unsqueeze(1).expand(B, N, N, w)[sel]
+    return team
 
 
 def baseline_policy(name: str):
@@ -102,22 +131,26 @@ def load_policy(name: str) -> tuple[Callable | str, int]:
 _LOADED: dict[str, tuple] = {}  # a worker process's policies, loaded once
 
 
-def _play_part(name: str, n: int, seed: int, idx: np.ndarray, fov: int, link, radio) -> tuple:
+def _play_part(name: str, n: int, seed: int, idx: np.ndarray, fov: int, link, radio, tick_ms=None,
+               max_age: int = 0) -> tuple:
     """A worker's share of one size: the policy's and the expert's captures on games idx."""
     torch.set_num_threads(1)
     if name not in _LOADED:
         _LOADED[name] = load_policy(name)
     policy, width = _LOADED[name]
-    pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width).captures
+    pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width, tick_ms=tick_ms,
+                  max_age=max_age).captures
     return pol, rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
 
 
 def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None,
              link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1, pool=None,
-             jobs: int = 1) -> list[dict]:
+             jobs: int = 1, tick_ms: float | None = None, max_age: int = 0) -> list[dict]:
     """Per size: the policy's and the expert's captures on the same games; the policy's messages go
     through `link` and `radio` (sim.link, sim.radio, seeded by `seed`; the radio's frames hold `width`
-    bytes), the expert's need none. With `pool` (a concurrent.futures executor of k = `jobs` workers), `policy` is
+    bytes), the expert's need none. With `tick_ms`, the link's delays count in ticks and each agent reads the
+    freshest message of each teammate up to `max_age` steps old (sim.rollout.play). With `pool` (a
+    concurrent.futures executor of k = `jobs` workers), `policy` is
     a model folder or a baseline name, and game i % k goes to worker i % k: every draw depends on the game
     index alone, so the games are those of one process."""
     out = []
@@ -125,12 +158,14 @@ def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress
         idx = np.arange(games)
         if pool is not None:
             k = jobs
-            parts = [pool.submit(_play_part, policy, n, seed, idx[j::k], fov, link, radio) for j in range(k)]
+            parts = [pool.submit(_play_part, policy, n, seed, idx[j::k], fov, link, radio, tick_ms, max_age)
+                     for j in range(k)]
             pol, exp = np.zeros(games, np.int64), np.zeros(games, np.int64)
             for j, f in enumerate(parts):
                 pol[j::k], exp[j::k] = f.result()
         else:
-            pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width).captures
+            pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width,
+                          tick_ms=tick_ms, max_age=max_age).captures
             exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
         e, p = float(exp.mean()), float(pol.mean())
         out.append({
