@@ -28,6 +28,7 @@ class Observation:
     # With latency in ticks (sim.link.Freshest): (B, N_recv, N_send) int, the step whose message each receiver
     # reads from each sender (-1: none; `heard` is heard_step >= 0). None: this step's own messages.
     heard_step: np.ndarray | None = None
+    max_age: int = 0  # with heard_step: no receiver reads a message older than step - max_age
     # Set by sim.rollout.play for policies that remember (relays): the step, which of the play's games
     # these rows are (B,), and a scratch dict that lives as long as the play.
     step: int = 0

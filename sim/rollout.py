@@ -82,7 +82,7 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
                 if radios is not None:  # the radio decides at the step a message is sent
                     arr[live] = np.where(radios.heard(t, s.phi, live), arr[live], -1)
                 fresh.add(t, arr)
-                obs.heard_step = fresh.heard(t, live)
+                obs.heard_step, obs.max_age = fresh.heard(t, live), max_age
                 obs.heard = obs.heard_step >= 0
             else:
                 if links is not None:

@@ -164,6 +164,10 @@ def test_eval_with_latency_reads_older_messages_and_is_reproducible(tiny_model, 
     again = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=spec, tick_ms=20.0,
                     max_age=4)
     np.testing.assert_array_equal(late.traj["phi"], again.traj["phi"])
+    # a fixed 100 ms: every teammate's message is read 5 steps after it was said, none sooner
+    slow = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=LinkSpec(latency_ms=100.0),
+                   tick_ms=20.0, max_age=6)
+    assert slow.traj["phi"].shape != base.traj["phi"].shape or not np.array_equal(slow.traj["phi"], base.traj["phi"])
     assert late.traj["phi"].shape != base.traj["phi"].shape or not np.array_equal(late.traj["phi"], base.traj["phi"])
 
     out = tmp_path / "eval.json"

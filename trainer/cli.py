@@ -167,6 +167,8 @@ def eval_(
            "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
            "tick_ms": tick_ms if stale else None, "max_age": max_age, "results": rows}
     where = f", radio {radio_spec.label()}" if radio_spec else ""
+    if stale:
+        where += f", latency {latency_ms:g}+-{jitter_ms:g} ms at {tick_ms:g} ms ticks, max age {max_age}"
     t = Table("n", "expert", "policy", "ratio",
               title=f"{model} (fov {f}, drop {drop}{where}, seed {seed}, {games} games)")
     for r in rows:

@@ -92,10 +92,9 @@ def _stale(obs: Observation, said: torch.Tensor) -> torch.Tensor:
     full = torch.zeros(int(rows.max()) + 1, N, w, dtype=said.dtype)
     full[torch.from_numpy(rows)] = said
     hist[obs.step] = full
-    used = obs.heard_step[obs.heard_step >= 0]
-    oldest = int(used.min()) if used.size else obs.step
-    for t in [t for t in hist if t < oldest]:  # no receiver will read them again (they only get older)
+    for t in [t for t in hist if t < obs.step - obs.max_age]:  # too old for any receiver now
         del hist[t]
+    used = obs.heard_step[obs.heard_step >= 0]
     team = torch.zeros(B, N, N, w, dtype=said.dtype)
     step = torch.from_numpy(obs.heard_step)
     idx = torch.from_numpy(rows)
