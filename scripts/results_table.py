@@ -369,12 +369,29 @@ def radio(n: int = 9) -> list[str]:
     return out
 
 
+LATENCIES = ("0", "20", "40", "60", "100", "140", "200")
+
+
+def latency() -> list[str]:
+    """trainer eval --latency-ms L --tick-ms 20 --max-age 10: captures / expert against the latency."""
+    out = head(["model", "n"] + [f"{lat} ms ({int(lat) // 20} ticks)" for lat in LATENCIES], len(LATENCIES) + 1)
+    for name in ("fov360-w1", "fov180-w2"):
+        for n in (9, 15):
+            cells = []
+            for lat in LATENCIES:
+                d = load(f"latency_{name}_{lat}")
+                cells.append(f"{by_n(d)[n]:.3f}" if d and n in by_n(d) else "")
+            if any(cells):
+                out.append(row([name, n] + cells))
+    return out
+
+
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
           "policy-cost": policy_cost, "cores": cores, "probes": probes,
           "variants": variants, "baselines": baselines,
-          "radio-9": lambda: radio(9), "radio-15": lambda: radio(15)}
+          "radio-9": lambda: radio(9), "radio-15": lambda: radio(15), "latency": latency}
 
 
 def pages() -> list[Path]:

@@ -30,7 +30,9 @@ def test_eval_json_then_figures(tmp_path):
              ("radio_greedy", ["--model", "greedy"]),
              ("radio_flood_0.7", ["--model", "flood", "--radio", "disc:0.7"]),
              ("radio_fov360-w1_0.7", ["--model", str(models / "fov360-w1"), "--radio", "disc:0.7"]),
-             ("radio_fov360-w1_2.0", ["--model", str(models / "fov360-w1"), "--radio", "disc:2.0"])]
+             ("radio_fov360-w1_2.0", ["--model", str(models / "fov360-w1"), "--radio", "disc:2.0"]),
+             ("latency_fov360-w1_0", ["--model", str(models / "fov360-w1"), "--max-age", "3"]),
+             ("latency_fov360-w1_60", ["--model", str(models / "fov360-w1"), "--latency-ms", "60", "--max-age", "3"])]
     for name, args in evals:
         r = run(app, ["eval", *args, "--sizes", "2,3", "--games", "2", "--seed", "5",
                       "--json", str(results / f"{name}.json")])
@@ -42,7 +44,7 @@ def test_eval_json_then_figures(tmp_path):
     names = {p.name for p in out.iterdir()}
     assert json.loads((results / "radio_flood_0.7.json").read_text())["radio"] == {"model": "disc", "range": 0.7}
     assert {"captures_vs_size.png", "captures_vs_width.png", "captures_vs_drop.png", "training_progress.png",
-            "captures_vs_radio.png",
+            "captures_vs_radio.png", "captures_vs_latency.png",
             "messages_fov360-w1.png", "actions_fov360-w1.png", "messages_fov180-w2.png"} <= names
     assert all((out / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
 

@@ -140,6 +140,35 @@ def plot_radio(results: list[dict], path: Path) -> Path:
     return path
 
 
+def plot_latency(results: list[dict], path: Path) -> Path:
+    """Captures / expert against message latency (in ms and ticks), one panel per team size, one line per model."""
+    lines: dict[str, dict[int, list]] = {}
+    tick = 20.0
+    for r in results:
+        name = r["_file"][len("latency_"):].rsplit("_", 1)[0]
+        tick = r.get("tick_ms") or tick
+        for row in r["results"]:
+            lines.setdefault(name, {}).setdefault(row["n"], []).append((r["link"]["latency_ms"], row["ratio"]))
+    sizes = sorted({n for by in lines.values() for n in by})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(4.5 * len(sizes), 3.8), sharey=True, squeeze=False)
+    axes = axes[0]
+    for ax, n in zip(axes, sizes, strict=True):
+        for name, by in sorted(lines.items()):
+            if by.get(n):
+                ax.plot(*zip(*sorted(by[n]), strict=True), "o-", label=name, ms=4)
+        ax.set_title(f"n = {n}")
+        ax.set_xlabel(f"message latency (ms; one tick = {tick:g} ms)")
+        top = ax.secondary_xaxis("top", functions=(lambda x: x / tick, lambda t: t * tick))
+        top.set_xlabel("ticks")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("captures / expert")
+    axes[-1].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
 def plot_training(models: dict[str, dict], path: Path) -> Path:
     """Closed-loop probe ratio (paired with the expert) against training wall time, from the manifests."""
     fig, ax = plt.subplots(figsize=(6, 3.8))
@@ -274,6 +303,9 @@ def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
     radios = [r for r in res if r["_file"].startswith("radio_")]
     if radios:
         made.append(plot_radio(radios, out / "captures_vs_radio.png"))
+    latencies = [r for r in res if r["_file"].startswith("latency_")]
+    if latencies:
+        made.append(plot_latency(latencies, out / "captures_vs_latency.png"))
     trained = {d.name: json.loads((d / "manifest.json").read_text()) for d in sorted(Path(models_dir).iterdir())
                if (d / "manifest.json").is_file()}
     trained = {k: m for k, m in trained.items() if m.get("evaluation", {}).get("probes")}
