@@ -255,6 +255,7 @@ class Container:
             pubs = {a.id: {"msg": z.declare_publisher(k.msg(a.id), congestion_control=BLOCK),
                            "act": z.declare_publisher(k.act(a.id), express=True, congestion_control=BLOCK)}
                     for a in self.agents}
+            self._warm_up()  # before the liveliness tokens: the first game's first tick must not pay for it
             tokens = [z.liveliness().declare_token(k.alive(a.id)) for a in self.agents]
             log.info("%s up in %.2fs: team %s, model %s (width %d, fov %d), zid %s, process %s", self.label,
                      time.monotonic() - t0, k.team, self.model.path, self.width, self.model.fov, z.zid(),
@@ -278,6 +279,19 @@ class Container:
         for a in self.agents:
             a.summary()
         return 0
+
+    def _warm_up(self) -> None:
+        """A few psi and mu calls at playing shapes: TorchScript's first calls (it profiles, then optimizes) took
+        longer than a 100 ms tick, so every agent missed the first tick of a realtime run."""
+        K, w = len(self.agents), self.width
+        with torch.inference_mode():
+            for m in (1, 3, 8):
+                own, intr, seen = obs_batch([(np.array([1.0, 0.0], np.float32), np.full((m, 2), 2.0, np.float32))] * K)
+                if self.model.relay:
+                    said = self.model.psi(own, intr, seen, *msg_batch([[bytes(w)] * 4] * K, w))
+                else:
+                    said = self.model.psi(own, intr, seen)
+                self.model.mu(own, intr, seen, *msg_batch([[bytes(said[0].tolist())] * 4] * K, w))
 
     def _loop(self, pubs: dict) -> None:
         next_poll = time.monotonic() + POLL_S
