@@ -374,9 +374,8 @@ LATENCIES = ("0", "20", "40", "60", "100", "140", "200")
 
 def latency() -> list[str]:
     """trainer eval --latency-ms L --tick-ms 20 --max-age 10: captures / expert against the latency."""
-    ticks = [int(lat) // 20 for lat in LATENCIES]
-    out = head(["model", "n"] + [f"{lat} ms ({t} tick{'' if t == 1 else 's'})" for lat, t in zip(LATENCIES, ticks)],
-               len(LATENCIES) + 1)
+    cols = [f"{lat} ms ({int(lat) // 20} tick{'' if lat == '20' else 's'})" for lat in LATENCIES]
+    out = head(["model", "n"] + cols, len(LATENCIES) + 1)
     for name in ("fov360-w1", "fov180-w2"):
         for n in (9, 15):
             cells = []
