@@ -455,8 +455,9 @@ class Agent:
         m = box.get(s)
         if m is not None or not self.proto.max_age:
             return m
+        first = self.tick - self.game_step(self.tick)[1]  # never a message of the game before
         for t in sorted((t for t in self.box if t < self.tick), reverse=True):  # the newest first
-            if t < self.tick - self.proto.max_age:
+            if t < max(self.tick - self.proto.max_age, first):
                 break
             if s in self.box[t]:
                 return self.box[t][s]
