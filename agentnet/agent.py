@@ -442,11 +442,10 @@ class Agent:
         """Every awaited message is in (or lost), or the comm deadline passed: mu can run."""
         return self.obs is not None and (not self.waiting or now >= self.deadline)
 
-    def _heard(self, s: int, box: dict[int, bytes]) -> bytes | None:
+    def _heard(self, s: int, box: dict[int, bytes], first: int) -> bytes | None:
         """s's message for this tick (box: this tick's messages), or in realtime its newest within max_age; in
-        lockstep, the freshest that has arrived (sim.link.Freshest), within max_age and this game."""
+        lockstep, the freshest that has arrived (sim.link.Freshest). Never older than the game's `first` tick."""
         if self.proto.mode == "lockstep":
-            first = self.tick - self.game_step(self.tick)[1]
             for t in range(self.tick, max(self.tick - self.proto.max_age, first) - 1, -1):
                 m = self.box.get(t, {}).get(s)
                 if m is not None and self.later.get(t, {}).get(s, t) <= self.tick:
@@ -455,7 +454,6 @@ class Agent:
         m = box.get(s)
         if m is not None or not self.proto.max_age:
             return m
-        first = self.tick - self.game_step(self.tick)[1]  # never a message of the game before
         for t in sorted((t for t in self.box if t < self.tick), reverse=True):  # the newest first
             if t < max(self.tick - self.proto.max_age, first):
                 break
@@ -470,9 +468,10 @@ class Agent:
         lost = self.lost.get(self.tick, {})
         box = self.box.get(self.tick, {})
         senders = sorted(self.expected | {self.id})
+        first = self.tick - self.game_step(self.tick)[1]  # never a message of the game before
         codes = bytearray(b"\xff" * (senders[-1] + 1)) if self.recording else None  # -1: not awaited
         for s in senders:
-            m = self.own_msg if s == self.id else self._heard(s, box)
+            m = self.own_msg if s == self.id else self._heard(s, box, first)
             if m is not None:
                 out.append(m)
             elif s not in lost:

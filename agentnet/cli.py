@@ -216,11 +216,9 @@ def sim(
     try:
         cfg.validate()
         if record is not None:
-            from agentnet.launcher import check_bags
+            from agentnet.launcher import prepare_bags
 
-            check_bags(record)
-            if record.exists():
-                record.rmdir()
+            prepare_bags(record, one=True)
     except ValueError as e:
         _fail(str(e))
     with open_session(zopts) as z:

@@ -218,10 +218,13 @@ def bag_path(bags: Path, field: str | None, value) -> Path:
     return bags / re.sub(r"[^A-Za-z0-9._-]", "_", f"{field}-{value}")
 
 
-def check_bags(bags: Path) -> None:
-    """A recording never overwrites: the folder must be new, or empty (ValueError otherwise)."""
+def prepare_bags(bags: Path, one: bool) -> None:
+    """A recording never overwrites: the folder must be new, or empty (ValueError otherwise). For `one` bag the
+    folder is the bag, which the recorder makes itself: an empty one is removed."""
     if bags.exists() and (not bags.is_dir() or any(bags.iterdir())):
         raise ValueError(f"--record {bags}: the folder exists and is not empty; a recording never overwrites one")
+    if one and bags.exists():
+        bags.rmdir()
 
 
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
@@ -238,9 +241,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     zopts = zopts or ZenohOptions()
     model = load_model(sc.model)  # a missing or broken model fails here, before anything starts
     if bags is not None:
-        check_bags(Path(bags))
-        if sc.sweep_field is None and Path(bags).exists():
-            Path(bags).rmdir()  # empty: the bag is made there
+        prepare_bags(Path(bags), one=sc.sweep_field is None)
     fov = sc.fov or model.fov
     team = sc.team or f"{sc.name}-{os.getpid()}"
     own_ep = free_tcp_endpoint()

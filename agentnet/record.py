@@ -195,7 +195,7 @@ class Recorder:
     process the writer never holds the simulator's GIL: as a thread it slowed every step it overlapped.
     Methods may be called from any thread."""
 
-    def __init__(self, path: Path, team: str, n: int, realtime: bool = False):
+    def __init__(self, path: Path, team: str, realtime: bool = False):
         self.path = Path(path)
         self.proc = subprocess.Popen([sys.executable, "-m", "agentnet.record", str(self.path), "--team", team,
                                       *(["--realtime"] if realtime else [])],
@@ -363,7 +363,7 @@ class BagWriter:
 
     def _draw(self, stamp: int, text: str, phi, d_alive, p, i_alive) -> None:
         if self._world is None or self._world.shape != (len(phi), len(p)):
-            self._world = WorldCdr(len(phi), len(p), self.ns[1:])
+            self._world = WorldCdr(len(phi), len(p))
         data = self._world.fill(stamp, text, np.cos(phi), np.sin(phi), d_alive, p, i_alive)
         self.bag.write(f"{self.ns}/world", WORLD, stamp, data)
         self.messages += 1
@@ -507,7 +507,7 @@ class WorldCdr:
 
     TEXT = 72  # the status text, padded to a fixed width
 
-    def __init__(self, n: int, m: int, team: str):
+    def __init__(self, n: int, m: int):
         self.shape = (n, m)
         T = typestore().types
         M = T["visualization_msgs/msg/Marker"]

@@ -249,7 +249,7 @@ class SimService:
         if c.bag:
             from agentnet.record import Recorder
 
-            self.bag = Recorder(Path(c.bag), c.team, c.n, realtime=c.mode == "realtime")
+            self.bag = Recorder(Path(c.bag), c.team, realtime=c.mode == "realtime")
         try:
             out = self._run(pubs)
         finally:
@@ -373,15 +373,15 @@ class SimService:
             self.acts = {}
             self.awaited = set(in_play.tolist()) & self.alive
         tick = self.tick
-        if self.bag is not None:
-            self.bag.tick(tick, self.game, self.game_start[1], self.game_step, state.phi[0], state.d_alive[0],
-                          state.p[0], state.i_alive[0])
         if c.mode == "realtime":  # a fixed schedule: tick k goes out at start + k / rate, whatever the agents do
             period, now = 1.0 / c.rate_hz, time.monotonic()
             if self.rt_next is None or now > self.rt_next + period:
                 self.rt_next = now  # first tick of a game, or too far behind: start the schedule again
             elif now < self.rt_next:
                 time.sleep(self.rt_next - now)
+        if self.bag is not None:  # stamped now: in realtime, when the tick goes out
+            self.bag.tick(tick, self.game, self.game_start[1], self.game_step, state.phi[0], state.d_alive[0],
+                          state.p[0], state.i_alive[0])
         t0 = time.monotonic()
         for i in in_play:
             pubs[i].put(wire.pack_obs(tick, self.game, True, roster, self.ctl_seq, own[i].tobytes(),

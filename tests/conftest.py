@@ -84,6 +84,20 @@ def _children_agents() -> list[int]:
     return out
 
 
+def agents_of(pid: int) -> list[int]:
+    """The agent and router processes a launcher started (they name it with --parent-pid)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1] == str(pid).encode():
+                out.append(int(d.name))
+    return out
+
+
 def _listening_inodes() -> set[str]:
     """Inodes of the TCP sockets this process listens on."""
     socks = set()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import agents_of
 from rosbags.rosbag2 import Reader
 from ruamel.yaml import YAML
 from typer.testing import CliRunner
@@ -104,19 +105,6 @@ def test_recorded_launch_holds_the_games_and_every_link_decision(tiny_model, tea
     assert f"{1:>5} {g1['index']:>6} {g1['policy']:>9} {g1['breaches']:>9} {g1['steps']:>6}" in res.output
 
 
-def _agents_of(pid: int) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1] == str(pid).encode():
-                out.append(int(d.name))
-    return out
-
-
 def test_sigkill_leaves_a_bag_that_opens_with_every_step_to_the_last_flush(tiny_model, team, tmp_path):
     sc = tmp_path / "long.toml"
     sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 3\ngames = 50\n')
@@ -139,9 +127,9 @@ def test_sigkill_leaves_a_bag_that_opens_with_every_step_to_the_last_flush(tiny_
             p.kill()
             p.wait()
     deadline = time.monotonic() + 10
-    while _agents_of(p.pid) and time.monotonic() < deadline:  # they see their parent gone and exit
+    while agents_of(p.pid) and time.monotonic() < deadline:  # they see their parent gone and exit
         time.sleep(0.1)
-    assert _agents_of(p.pid) == []
+    assert agents_of(p.pid) == []
     _deserialize_all(bag)
     b = read_bag(bag)
     assert len(b["ticks"]) >= 10 and b["ticks"] == list(range(len(b["ticks"])))  # every step, none skipped
@@ -164,7 +152,7 @@ def test_hand_written_cdr_is_what_rosbags_writes():
         assert got == bytes(want), kind
     assert cdr_string('{"a":"é"}') == bytes(ts.serialize_cdr(T["std_msgs/msg/String"](data='{"a":"é"}'),
                                                              "std_msgs/msg/String"))
-    w = WorldCdr(3, 2, "t")
+    w = WorldCdr(3, 2)
     phi, p = np.array([0.1, 2.0, -1.0]), np.array([[1.5, -0.25], [0.0, 3.0]])
     raw = w.fill(1_230_000_007, "tick 123 game 0 index 4 step 5", np.cos(phi), np.sin(phi),
                  np.array([True, False, True]), p, np.array([False, True]))

@@ -7,11 +7,11 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
+from conftest import agents_of
 
 from agentnet import wire
 from agentnet.launcher import launch
@@ -168,20 +168,6 @@ def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team,
     assert seen.get("obs", 0) > 20 and seen.get("msg", 0) > 20 and seen.get("act", 0) > 20
 
 
-def _agents_of(pid: int) -> list[int]:
-    """The agent and router processes a launcher started (they name it with --parent-pid)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1] == str(pid).encode():
-                out.append(int(d.name))
-    return out
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
     sc = tmp_path / "long.toml"
@@ -195,7 +181,7 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
             if len(logs) == 3 and all("up in" in f.read_text() for f in logs):
                 break
             time.sleep(0.1)
-        assert len(_agents_of(p.pid)) == 3 + 1  # the agents and the router
+        assert len(agents_of(p.pid)) == 3 + 1  # the agents and the router
         time.sleep(1.0)
         p.send_signal(sig)
         out = p.communicate(timeout=30)[0].decode()
@@ -205,7 +191,7 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
             p.wait()
     assert p.returncode == 130, out
     assert "every agent process was stopped" in out
-    assert _agents_of(p.pid) == []
+    assert agents_of(p.pid) == []
 
 
 def test_agent_stops_cleanly_on_sigterm(tiny_model, team):

@@ -118,22 +118,32 @@ def plot_radio(results: list[dict], path: Path) -> Path:
         for row in r["results"]:
             R = r["radio"]["range"] if r.get("radio") else None
             lines.setdefault(name, {}).setdefault(row["n"], []).append((R, row["ratio"]))
-    sizes = sorted({n for by in lines.values() for n in by})
-    fig, axes = plt.subplots(1, len(sizes), figsize=(4.5 * len(sizes), 3.8), sharey=True, squeeze=False)
-    axes = axes[0]
-    for ax, n in zip(axes, sizes, strict=True):
+    fig, panels = _size_panels(lines)
+    for ax, n in panels:
         for name, by in sorted(lines.items()):
             pts = by.get(n, [])
             if name == "greedy" and pts:
                 ax.axhline(pts[0][1], color="grey", ls=":", label="greedy (no messages)")
             elif pts:
                 ax.plot(*zip(*sorted(pts), strict=True), "o-", label=name, ms=4)
-        ax.set_title(f"n = {n}")
         ax.set_xlabel("radio range R (chord distance; 2 = everyone)")
         ax.invert_xaxis()
+    return _save_panels(fig, panels, path)
+
+
+def _size_panels(lines: dict[str, dict[int, list]]):
+    """One panel per team size that `lines` ({name: {n: points}}) holds: the figure and [(axes, n)]."""
+    sizes = sorted({n for by in lines.values() for n in by})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(4.5 * len(sizes), 3.8), sharey=True, squeeze=False)
+    for ax, n in zip(axes[0], sizes, strict=True):
+        ax.set_title(f"n = {n}")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("captures / expert")
-    axes[-1].legend(fontsize=7, loc="lower left")
+    return fig, list(zip(axes[0], sizes, strict=True))
+
+
+def _save_panels(fig, panels: list, path: Path) -> Path:
+    panels[0][0].set_ylabel("captures / expert")
+    panels[-1][0].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -149,24 +159,15 @@ def plot_latency(results: list[dict], path: Path) -> Path:
         tick = r.get("tick_ms") or tick
         for row in r["results"]:
             lines.setdefault(name, {}).setdefault(row["n"], []).append((r["link"]["latency_ms"], row["ratio"]))
-    sizes = sorted({n for by in lines.values() for n in by})
-    fig, axes = plt.subplots(1, len(sizes), figsize=(4.5 * len(sizes), 3.8), sharey=True, squeeze=False)
-    axes = axes[0]
-    for ax, n in zip(axes, sizes, strict=True):
+    fig, panels = _size_panels(lines)
+    for ax, n in panels:
         for name, by in sorted(lines.items()):
             if by.get(n):
                 ax.plot(*zip(*sorted(by[n]), strict=True), "o-", label=name, ms=4)
-        ax.set_title(f"n = {n}")
         ax.set_xlabel(f"message latency (ms; one tick = {tick:g} ms)")
         top = ax.secondary_xaxis("top", functions=(lambda x: x / tick, lambda t: t * tick))
         top.set_xlabel("ticks")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("captures / expert")
-    axes[-1].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _save_panels(fig, panels, path)
 
 
 def plot_training(models: dict[str, dict], path: Path) -> Path:
