@@ -390,3 +390,98 @@ def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
     assert out[0] == out[1]
     r = CliRunner().invoke(app, ["eval", "--model", "greedy", "--jobs", "0"])
     assert r.exit_code == 2 and "--jobs must be >= 1" in r.output
+
+
+def test_stale_messages_are_what_was_said_then(net):
+    """forward(stale=...): each receiver reads each sender's message of `age` steps ago: at age 0 it is the
+    plain forward, at age 2 it is psi on the state of two steps ago, at -1 nothing is heard."""
+    from trainer.data import past_obs
+
+    rng = np.random.default_rng(4)
+    B, A1, N, M = 4, 3, 5, 4
+    phi, da, p, ia = random_states(rng, B * A1, N, M)
+    hist = phi.reshape(B, A1, N), da.reshape(B, A1, N), p.reshape(B, A1, M, 2), ia.reshape(B, A1, M)
+    b = label(*(x[:, 0] for x in hist), 360)
+    past = past_obs(*hist, 360)
+    eye = torch.eye(N, dtype=torch.bool).expand(B, N, N)
+    with torch.no_grad():
+        fresh = net(b.own, b.intr, b.intr_mask, b.agent_mask)
+        got = net(b.own, b.intr, b.intr_mask, b.agent_mask, stale=past + (torch.zeros(B, N, N, dtype=torch.long),))
+        torch.testing.assert_close(got, fresh)
+        age = torch.where(eye, 0, 2)
+        got = net(b.own, b.intr, b.intr_mask, b.agent_mask, stale=past + (age,))
+        then = torch.round(net.message(net.perceive(*(x[:, 2] for x in past))[0]) * 255) / 255  # (B, N, w)
+        now = torch.round(net.message(net.perceive(b.own, b.intr, b.intr_mask)[0]) * 255) / 255
+        team = torch.where(eye.unsqueeze(-1), now.unsqueeze(1), then.unsqueeze(1))  # (B, recv, send, w)
+        K = B * N
+        want = net.mu(b.own.reshape(K, 2), b.intr.reshape(K, M, 2), b.intr_mask.reshape(K, M),
+                      team.reshape(K, N, -1), torch.ones(K, N, dtype=torch.bool)).reshape(B, N, 3)
+        torch.testing.assert_close(got, want)
+        assert not torch.allclose(got, fresh)  # the old messages changed something
+        none = net(b.own, b.intr, b.intr_mask, b.agent_mask, stale=past + (torch.where(eye, 0, -1),))
+        torch.testing.assert_close(none, net(b.own, b.intr, b.intr_mask, b.agent_mask, heard=eye))
+
+
+def test_training_ages_follow_the_link_model():
+    """A latency of L ms at T ms a tick is read ceil(L / T) steps late, never before the game began, and the
+    draws are seeded (the same step gives the same ages)."""
+    from trainer.train import ages
+
+    played = np.ones((6, 11), bool)
+    played[0, 3:] = False  # a state 2 steps into its game
+    a = ages(TrainConfig(latency_ms="100", tick_ms=20), 5, 0, played, 4).numpy()
+    off = ~np.eye(4, dtype=bool)
+    assert (a[:, ~off] == 0).all() and (a[1:][:, off] == 5).all()
+    assert (a[0][off] == -1).all()  # 5 steps ago is before this game's start
+    lossy = TrainConfig(latency_ms="0-200", jitter_ms=10, comm_dropout=0.3)
+    b, c = (ages(lossy, 7, 1, np.ones((64, 11), bool), 5) for _ in range(2))
+    assert torch.equal(b, c) and b.max() <= 10
+    clean = ages(TrainConfig(latency_ms="0-200", jitter_ms=10), 7, 1, np.ones((64, 11), bool), 5)
+    heard = b >= 0
+    assert (b[heard] >= clean[heard]).all() and (b[heard] > clean[heard]).any()  # a lost message: an older one
+    spread = {int(ages(TrainConfig(latency_ms="0-200"), it, 0, played[1:], 3)[0, 0, 1]) for it in range(30)}
+    assert len(spread) > 4  # every step its own latency in the range
+    for bad in ("fast", "200-100", "-5"):
+        with pytest.raises(ValueError, match="--latency-ms"):
+            check(TrainConfig(latency_ms=bad))
+    with pytest.raises(ValueError, match="--radio"):
+        check(TrainConfig(latency_ms="100", radio="disc:1.0"))
+
+
+def test_visited_keeps_each_states_history():
+    from trainer.data import visited
+
+    res = play(initial_states(3, 5, np.arange(2)), greedy, record=True)
+    now = visited(res.traj, every=4)
+    phi, _, p, _, phi_h, _, p_h, _, played = visited(res.traj, every=4, history=3)
+    np.testing.assert_array_equal(phi, now[0])
+    np.testing.assert_array_equal(phi_h[:, 0], phi)
+    assert phi_h.shape == (len(phi), 4, 3) and p_h.shape == (len(phi), 4, 3, 2)
+    assert not played[0, 1:].any() and played[0, 0]  # the first kept state is a game's start
+    k = 2  # kept states go by step, then game: the third is step 4 of game 0, with steps 4, 3, 2, 1
+    np.testing.assert_array_equal(phi_h[k], res.traj["phi"][[4, 3, 2, 1], 0])
+    assert played[k].all()
+
+
+def test_stale_fine_tuning_starts_from_a_model(tmp_path):
+    """--init: the run starts at that model's weights (a DAgger round at step 0, on stale messages), and a
+    model with another network is refused."""
+    from trainer.train import start_from
+
+    src = tmp_path / "src"
+    train(TrainConfig(iters=2, batch=8, dagger=0, n_max=3, probe_every=0, **TINY, **SCAN), src, show_progress=False)
+    cfg = TrainConfig(iters=3, batch=8, dagger=1, dagger_games=1, n_max=3, probe_every=0, init=str(src),
+                      latency_ms="0-100", max_age=4, **TINY, **SCAN)
+    net = TeamNet(cfg.model_config())
+    start_from(net, cfg)
+    for (k, x), (_, y) in zip(net.state_dict().items(), load_shipped(src).state_dict().items(), strict=True):
+        assert torch.equal(x, y), k
+    train(cfg, tmp_path / "ft", show_progress=False)
+    log = [json.loads(x) for x in (tmp_path / "ft" / "log.jsonl").read_text().splitlines()]
+    assert log[0]["it"] == 0 and log[0]["added"] > 0
+    assert load_model(tmp_path / "ft").manifest["training"]["config"]["latency_ms"] == "0-100"
+    with pytest.raises(ValueError, match="another network"):
+        train(TrainConfig(iters=1, init=str(src), n_max=3, hidden=16, feat=12, layers=2, **SCAN),
+              tmp_path / "bad", show_progress=False)
+    with pytest.raises(ValueError, match="--init"):
+        check(TrainConfig(init=str(tmp_path / "nothing")))

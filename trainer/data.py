@@ -56,25 +56,48 @@ def label(phi, d_alive, p, i_alive, fov: int) -> Batch:
     )
 
 
-def visited(traj: dict, every: int) -> tuple[np.ndarray, ...]:
+def past_obs(phi, d_alive, p, i_alive, fov: int) -> tuple[torch.Tensor, ...]:
+    """The observations of a state's history (visited(history=A)): phi (B, A+1, N), d_alive, p (B, A+1, M, 2),
+    i_alive -> own (B, A+1, N, 2), intr (B, A+1, N, M, 2), intr_mask (B, A+1, N, M) as tensors."""
+    B, A1, N = phi.shape
+    M = p.shape[2]
+    obs = observe(phi.reshape(B * A1, N), d_alive.reshape(B * A1, N), p.reshape(B * A1, M, 2),
+                  i_alive.reshape(B * A1, M), fov)
+    f = torch.from_numpy
+    return (f(obs.own.astype(np.float32)).reshape(B, A1, N, 2),
+            f(np.ascontiguousarray(obs.intr, dtype=np.float32)).reshape(B, A1, N, M, 2),
+            f(obs.intr_mask).reshape(B, A1, N, M))
+
+
+def visited(traj: dict, every: int, history: int = 0) -> tuple[np.ndarray, ...]:
     """Every `every`-th state of recorded games (sim.rollout.play(record=True).traj) that still has agents
-    on both sides: (phi, d_alive, p, i_alive), stacked over (time, game)."""
+    on both sides: (phi, d_alive, p, i_alive), stacked over (time, game). With `history` = A > 0, also the
+    same game's A + 1 latest states, now first (a = 0..A steps ago), for training on stale messages:
+    phi (S, A+1, N), d_alive (S, A+1, N), p (S, A+1, M, 2), i_alive (S, A+1, M), and played (S, A+1), False
+    where the step a ago is before the game's start."""
     live = traj["i_alive"].any(-1) & traj["d_alive"].any(-1)  # (T+1, G)
     t, g = np.nonzero(live[::every])
     t *= every
-    return traj["phi"][t, g], traj["d_alive"][t, g], traj["p"][t, g], traj["i_alive"][t, g]
+    now = (traj["phi"][t, g], traj["d_alive"][t, g], traj["p"][t, g], traj["i_alive"][t, g])
+    if not history:
+        return now
+    ta = t[:, None] - np.arange(history + 1)  # (S, A+1)
+    played = ta >= 0
+    ta, ga = np.maximum(ta, 0), g[:, None]
+    return now + tuple(traj[k][ta, ga] for k in ("phi", "d_alive", "p", "i_alive")) + (played,)
 
 
 class Pool:
-    """On-policy states from closed-loop games, grouped by game size n (DAgger)."""
+    """On-policy states from closed-loop games, grouped by game size n (DAgger): per state, the arrays
+    visited() gives (the same number for every state)."""
 
     def __init__(self, cap_per_size: int = 60_000):
         self.cap = cap_per_size
         self.by_n: dict[int, list[np.ndarray]] = {}
 
-    def add(self, phi, d_alive, p, i_alive) -> None:
-        n = phi.shape[1]
-        new = [phi, d_alive, p, i_alive]
+    def add(self, *arrays: np.ndarray) -> None:
+        n = arrays[0].shape[1]
+        new = list(arrays)
         if n in self.by_n:
             new = [np.concatenate([a, b])[-self.cap:] for a, b in zip(self.by_n[n], new, strict=True)]
         self.by_n[n] = new

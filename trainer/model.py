@@ -278,13 +278,16 @@ class TeamNet(nn.Module):
         return self.nu(torch.cat([rho, s], -1))
 
     @torch.jit.ignore  # the team at once, for training; the export scripts psi and mu
-    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux: bool = False, rounds=()):
+    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux: bool = False, rounds=(), stale=None):
         """own (B, N, 2), intr (B, N, M, 2), intr_mask (B, N, M), agent_mask (B, N), and heard (B, N, N)
         bool [receiver, sender]: the messages the links delivered (the diagonal, the own message, True;
         None: every present teammate's) -> logits (B, N, 3). aux: also each sender's decoded-bearing
         error 1 - cos(decoded - true bearing), (B, N) (zero for deepsets and width 0). A relay exchanges
         messages len(rounds) times before mu reads them, round k through the delivered mask rounds[k]
-        (None: every present teammate's), as one hop per step would on a state that stood still."""
+        (None: every present teammate's), as one hop per step would on a state that stood still.
+        stale = (own, intr, intr_mask) of the A + 1 latest states, now first ((B, A+1, N, 2), (B, A+1, N, M, 2),
+        (B, A+1, N, M)), and age (B, N, N) long: each receiver reads each sender's message of `age` steps ago,
+        -1 for none (latency; sim.link.Freshest)."""
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
         if hasattr(self, "sigma_r"):
@@ -300,20 +303,46 @@ class TeamNet(nn.Module):
         recv = agent_mask.unsqueeze(1).expand(B, N, N)  # (B, receiver, sender): present senders
         if heard is not None:
             recv = recv & heard  # ... whose message arrived
+        if stale is None:
+            team = msg.unsqueeze(1).expand(B, N, N, msg.shape[-1])  # (B, receiver, sender, w)
+        else:
+            team, arrived = self.stale_team(msg, *stale)
+            recv = recv & arrived
         err = own.new_zeros(B, N)
         if hasattr(self, "scan"):
             K = B * N
-            team = msg.unsqueeze(1).expand(B, N, N, msg.shape[-1]).reshape(K, N, -1)  # (K, senders, w)
             logits = self.scan(own.reshape(K, 2), rho.reshape(K, -1), a.reshape(K, M, -1), intr.reshape(K, M, 2),
-                               intr_mask.reshape(K, M), team, recv.reshape(K, N)).reshape(B, N, 3)
+                               intr_mask.reshape(K, M), team.reshape(K, N, -1), recv.reshape(K, N)).reshape(B, N, 3)
             if self.width:
                 err = 1 - (self.scan.decode(msg)[1] * own).sum(-1)
         else:
             s = rho.new_zeros(B, N, self.feat)
-            if self.width:
+            if self.width and stale is None:
                 s = torch.einsum("brs,bsf->brf", recv.to(rho.dtype), self.sigma(msg))  # sum_k sigma(msg_k)
+            elif self.width:  # each receiver over the messages it reads, of their own ages
+                s = (self.sigma(team) * recv.unsqueeze(-1).to(rho.dtype)).sum(2)
             logits = self.nu(torch.cat([rho, s], -1))
         return (logits, err) if aux else logits
+
+
+    @torch.jit.ignore
+    def stale_team(self, msg, own, intr, intr_mask, age):
+        """What each receiver reads under latency: msg (B, N, w) said now, the A + 1 latest states (now first:
+        own (B, A+1, N, 2), intr (B, A+1, N, M, 2), intr_mask (B, A+1, N, M)) and age (B, N, N) ->
+        team (B, receiver, sender, w), each sender's message of `age` steps ago, and arrived (B, N, N), age >= 0.
+        psi runs only on the (state, age) pairs some receiver reads, so the cost follows the ages in use."""
+        B, A1, N = own.shape[:3]
+        arrived = age >= 0
+        row = torch.arange(B).view(B, 1, 1) * A1 + age.clamp_min(0)  # (B, N, N) into the (B * (A+1)) states
+        used = torch.unique(row[arrived & (age > 0)])  # past states some receiver reads
+        table = msg.new_zeros(B * A1, N, msg.shape[-1])
+        table = table.index_copy(0, torch.arange(B) * A1, msg)  # age 0: what is said now
+        if used.numel():
+            flat = lambda x: x.reshape((B * A1,) + x.shape[2:])[used]  # noqa: E731
+            rho = self.perceive(flat(own), flat(intr), flat(intr_mask))[0]  # (P, N, 2F)
+            table = table.index_copy(0, used, quantize(self.message(rho)))
+        sender = torch.arange(N).view(1, 1, N).expand(B, N, N)
+        return table[row, sender], arrived  # (B, N, N, w)
 
 
 def param_count(model: nn.Module) -> int:

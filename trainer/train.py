@@ -23,12 +23,12 @@ import torch
 import torch.nn.functional as F
 
 from sim.game import initial_states
-from sim.link import LinkSpec, TeamLinks
+from sim.link import Freshest, LinkSpec, TeamLinks
 from sim.radio import TeamRadio, parse
 from sim.rollout import play
-from trainer.data import Pool, label, random_states, size_weights, visited
+from trainer.data import Pool, label, past_obs, random_states, size_weights, visited
 from trainer.evaluate import team_policy
-from trainer.export import Mu, export_model, psi_of
+from trainer.export import Mu, export_model, load_shipped, psi_of
 from trainer.model import Config, TeamNet, option, param_count
 
 
@@ -61,6 +61,17 @@ class TrainConfig(Config):
                         "teammate in range.")
     rounds: int = option(3, "relay: message exchanges unrolled on each training state, one radio hop each; "
                          "each step draws 1..ROUNDS.", min=1)
+    latency_ms: str = option("", "Train on stale messages: the links' latency, L or LO-HI ms (each DAgger batch "
+                             "and each training group its own, uniform). DAgger games play with it, and their "
+                             "states are trained on what each teammate said when its freshest arrived "
+                             "message was sent (sim.link, as `trainer eval --latency-ms`). Empty: none.")
+    jitter_ms: float = option(0.0, "With --latency-ms: each message's delay is uniform in latency +- jitter.",
+                              min=0.0)
+    tick_ms: float = option(20.0, "With --latency-ms: how long a step stands for, so a delay counts in ticks.",
+                            gt=0.0)
+    max_age: int = option(10, "With --latency-ms: the oldest message an agent reads, in steps.", min=0)
+    init: str = option("", "Start from this model folder's weights (fine-tuning; the network settings must "
+                       "match). DAgger's first round is then at step 0, from the model's own games.")
 
     def model_config(self) -> Config:
         return Config(**{f.name: getattr(self, f.name) for f in fields(Config)})
@@ -78,10 +89,56 @@ def check(cfg: TrainConfig) -> None:
             radio_parse(cfg.radio)
         except ValueError as e:
             problems.append(str(e))
+    if cfg.latency_ms:
+        try:
+            latency_range(cfg.latency_ms)
+        except ValueError as e:
+            problems.append(str(e))
+        if cfg.relay or cfg.radio:
+            problems.append("--latency-ms does not yet train with --relay or --radio")
+    if cfg.init and not (Path(cfg.init) / "manifest.json").is_file():
+        problems.append(f"--init {cfg.init}: not a model folder (no manifest.json)")
     if cfg.batch < cfg.groups:
         problems.append(f"--batch must be >= --groups ({cfg.groups}), got {cfg.batch}")
     if problems:
         raise ValueError("; ".join(problems))
+
+
+def latency_range(text: str) -> tuple[float, float]:
+    """'L' or 'LO-HI' (ms) -> (lo, hi); ValueError otherwise."""
+    try:
+        lo, _, hi = text.partition("-")
+        lo, hi = float(lo), float(hi or lo)
+    except ValueError:
+        raise ValueError(f"--latency-ms must be L or LO-HI in ms, like 100 or 0-200; got {text!r}") from None
+    if not (0 <= lo <= hi <= 60_000):
+        raise ValueError(f"--latency-ms must be 0 <= LO <= HI <= 60000 ms; got {text!r}")
+    return lo, hi
+
+
+def stale_link(cfg: TrainConfig, latency_ms: float) -> LinkSpec:
+    return LinkSpec(drop=cfg.comm_dropout, latency_ms=latency_ms, jitter_ms=cfg.jitter_ms)
+
+
+def ages(cfg: TrainConfig, it: int, group: int, played: np.ndarray, N: int) -> torch.Tensor:
+    """Latency in training: (B, N, N) long [receiver, sender], how many steps ago the message each receiver
+    reads was said (-1: none), for the states of group `group` at step `it`, whose latest A + 1 states were
+    played (B, A+1). The group's latency is uniform in --latency-ms (drawn from (seed, step, group)); the
+    messages of the A + 1 steps go through the link model and sim.link.Freshest picks the freshest arrived
+    one, as sim.rollout.play does in a game."""
+    lo, hi = latency_range(cfg.latency_ms)
+    L = float(np.random.default_rng([cfg.seed, it, group, 1]).uniform(lo, hi))
+    B, A1 = played.shape
+    links = TeamLinks(stale_link(cfg, L), cfg.seed, np.arange(B) + group * B, N)
+    fresh = Freshest(A1 - 1)
+    base = it * A1  # every training step draws its own link steps
+    for j in range(A1):
+        fresh.add(base + j, links.arrival(base + j, cfg.tick_ms))
+    got = fresh.heard(base + A1 - 1)  # (B, N, N) the link step of the message read, -1 for none
+    age = np.where(got >= 0, base + A1 - 1 - got, -1)
+    age = np.where(np.take_along_axis(played, np.clip(age, 0, None).reshape(B, -1), 1).reshape(age.shape),
+                   age, -1)  # a message from before the game's start was never said
+    return torch.from_numpy(age)
 
 
 def links(cfg: TrainConfig, it: int, group: int, B: int, N: int) -> torch.Tensor | None:
@@ -122,19 +179,36 @@ def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.nd
     does) and keep every 4th visited state."""
     net.eval()
     policy = team_policy(psi_of(net), Mu(net), cfg.relay, max(cfg.width, 1))
-    link = LinkSpec(drop=cfg.comm_dropout)
     radio = radio_parse(cfg.radio) if cfg.radio else None
+    # With --latency-ms the games play at three latencies across its range, and keep each state's history.
+    lat = sorted(set(np.linspace(*latency_range(cfg.latency_ms), 3).tolist())) if cfg.latency_ms else [0.0]
+    stale = dict(tick_ms=cfg.tick_ms, max_age=cfg.max_age) if cfg.latency_ms else {}
     added = 0
     for n in range(1, cfg.n_max + 1):
         games = np.arange(max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max))))
-        s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, games)
-        res = play(s0, policy, fov=cfg.fov, record=True, link=link, link_seed=cfg.seed * 7919 + rnd * 100 + n,
-                   indices=games, radio=radio, width=max(cfg.width, 1))
-        states = visited(res.traj, every=4)
-        pool.add(*states)
-        added += len(states[0])
+        for j, L in enumerate(lat):
+            part = games[j::len(lat)]
+            s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, part)
+            res = play(s0, policy, fov=cfg.fov, record=True, link=stale_link(cfg, L),
+                       link_seed=cfg.seed * 7919 + rnd * 100 + n, indices=part, radio=radio,
+                       width=max(cfg.width, 1), **stale)
+            states = visited(res.traj, every=4, history=cfg.max_age if cfg.latency_ms else 0)
+            pool.add(*states)
+            added += len(states[0])
     net.train()
     return added
+
+
+NETWORK = ("arch", "width", "hidden", "layers", "feat", "body_frame", "scan_dim", "scan_layers", "relay")
+
+
+def start_from(net: TeamNet, cfg: TrainConfig) -> None:
+    """--init: load a model folder's weights into `net`, whose network settings must be that model's."""
+    src = load_shipped(cfg.init)
+    if differ := [f"--{k.replace('_', '-')} {getattr(src.cfg, k)} there, {getattr(cfg, k)} here"
+                  for k in NETWORK if getattr(src.cfg, k) != getattr(cfg, k)]:
+        raise ValueError(f"--init {cfg.init} has another network ({'; '.join(differ)})")
+    net.load_state_dict(src.state_dict())
 
 
 STUCK_AT, STUCK_BEARING = 1000, 0.2  # a bearing error still above this after STUCK_AT steps: warn
@@ -194,8 +268,13 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
         start, elapsed, cpu = st["it"], st["elapsed"], st.get("cpu_s", 0.0)
         ema_loss, ema_acc, ema_bear = (list(st.get("ema", ())) + [None] * 3)[:3]
         first_command = st.get("command", first_command)
+    elif cfg.init:
+        start_from(net, cfg)
     weights = size_weights(cfg.n_max, cfg.size_bias)
-    dagger_at = {int(cfg.iters * (k + 1) / (cfg.dagger + 1)): k for k in range(cfg.dagger)}
+    if cfg.init:  # a trained policy's own games are worth learning from at once
+        dagger_at = {int(cfg.iters * k / cfg.dagger): k for k in range(cfg.dagger)}
+    else:
+        dagger_at = {int(cfg.iters * (k + 1) / (cfg.dagger + 1)): k for k in range(cfg.dagger)}
     log = open(out / "log.jsonl", "a")
     t0 = time.perf_counter() - elapsed
     c0 = time.process_time() - cpu  # CPU seconds of training: the budget is one core
@@ -231,10 +310,16 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 else:
                     N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
                     states = random_states(rng, cfg.batch // cfg.groups, N, M)
-                b = label(*states, cfg.fov)
-                heard = delivered(cfg, it, group, states[0])
+                b = label(*states[:4], cfg.fov)
+                stale = None
+                if len(states) > 4:  # a DAgger state and its history: messages as latency delivers them
+                    *past, played = states[4:]
+                    stale = past_obs(*past, cfg.fov) + (ages(cfg, it, group, played, states[0].shape[1]),)
+                    heard = None  # the ages carry comm-dropout's losses
+                else:
+                    heard = delivered(cfg, it, group, states[0])
                 lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard, aux=True,
-                              rounds=relay_rounds(cfg, it, group, states[0]))
+                              rounds=relay_rounds(cfg, it, group, states[0]), stale=stale)
                 bear.append(err[b.agent_mask])
                 logit_parts.append(lg[b.employed])
                 label_parts.append(b.label[b.employed])
