@@ -259,6 +259,8 @@ class Agent:
         try:
             o = wire.unpack_obs(payload)
         except wire.WireError as e:
+            if e.reason == "old_wire" and not self.drops["old_wire"]:
+                log.error("agent %d: the simulator's observations are dropped: %s", self.id, e)
             self.drop(e.reason, "obs")
             return
         newest = max(self.last_tick, self.next_obs.tick if self.next_obs is not None else -1)

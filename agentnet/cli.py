@@ -17,6 +17,7 @@ from typing import Annotated
 import typer
 
 from agentnet.settings import Play
+from agentnet.wire import VersionError
 
 PLAY = {f.name: f for f in fields(Play)}  # the simulator's settings, declared once
 
@@ -224,7 +225,7 @@ def sim(
     with open_session(zopts) as z:
         try:
             res = SimService(z, cfg).run()
-        except TimeoutError as e:
+        except (TimeoutError, VersionError) as e:
             _fail(str(e), 1)
     if traj is not None:
         import numpy as np
@@ -290,7 +291,7 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
         _fail(str(e))
     except Interrupted as e:
         _fail(f"interrupted ({e}); every agent process was stopped", 130)
-    except TimeoutError as e:
+    except (TimeoutError, VersionError) as e:
         _fail(str(e), 1)
 
 

@@ -101,6 +101,7 @@ class SimService:
         self.seq = 0
         self.ctl_seq = 0  # seq of the latest state snapshot
         self.drops: Counter = Counter()
+        self.old_wire: dict[str, str] = {}  # key -> why, for payloads from an agent of wire version 1
         self.missing: Counter = Counter()  # agent -> ticks it gave no action in time
         self.awaited_total = 0  # actions awaited over the run (one per live agent in play per tick)
         self.events: list[dict] = []
@@ -126,6 +127,9 @@ class SimService:
         except wire.WireError as e:
             with self.cv:
                 self.drops[e.reason] += 1
+                if e.reason == "old_wire":
+                    self.old_wire.setdefault(str(s.key_expr), str(e))
+                    self.cv.notify_all()
             return
         if self.bag is not None and (a.action is not None or (a.info is not None and "sent" in a.info)):
             self.bag.act(i, payload)  # an action or a report: the writer process reads its record
@@ -165,6 +169,9 @@ class SimService:
         except wire.WireError as e:
             with self.cv:
                 self.drops[e.reason] += 1
+                if e.reason == "old_wire":
+                    self.old_wire.setdefault(str(s.key_expr), str(e))
+                    self.cv.notify_all()
             return
         up = s.kind == zenoh.SampleKind.PUT
         with self.cv:
@@ -232,6 +239,9 @@ class SimService:
                 self.publish_state()
                 next_state = now + STATE_EVERY_S
             with self.cv:
+                if self.old_wire:  # that agent will never understand our observations: say so, now
+                    key, why = next(iter(self.old_wire.items()))
+                    raise wire.VersionError(f"{key}: {why}")
                 if self._ready(ids):
                     return True
                 if now >= end:

@@ -12,7 +12,10 @@ All keys live under agentnet/<team>/:
 
 `tick` counts simulator steps over the whole run (it does not restart with each game), so a step
 from the past is recognizable in any game. `roster` and `peers` are bit masks of agent ids (bit i =
-agent i): the defenders still in play, and the teammates an agent hears alive. `own` is the agent's
+agent i): the defenders still in play, and the teammates an agent hears alive. They travel as msgpack
+bin, little-endian, with no trailing zero bytes: ceil(n / 8) bytes for ids below n, up to 32 for ids
+0..255. (Wire version 1, before ids passed 63, sent them as 64-bit integers: such a payload is dropped
+and counted as `old_wire`, and the receiver says what runs at the other end.) `own` is the agent's
 (x, y) and `intr` the (x, y) of each intruder it observes, as little-endian float32 bytes (8 per
 point). `team` is every defender's true angle (float32 LE, 4 bytes per id 0..n-1): the emulated radio
 reads distances from it, the policy never sees it (an older simulator sends no `team`: no radio).
@@ -29,11 +32,13 @@ from typing import NamedTuple
 
 import msgpack
 
-MAX_AGENTS = 64  # ids 0..63 fit the roster/peers bit masks
+WIRE_VERSION = 2  # 2: roster and peers as bytes, ids up to 255; 1: as 64-bit integers, ids up to 63
+MAX_AGENTS = 256
 MAX_WIDTH = 7
-MAX_INTRUDERS = 64
+MAX_INTRUDERS = 256
+MAX_MASK_BYTES = MAX_AGENTS // 8
 MAX_MSG_BYTES = 32  # a msg/<id> payload: w + a few bytes of framing
-MAX_OBS_BYTES = 64 + 8 * (MAX_INTRUDERS + 1) + 4 * MAX_AGENTS
+MAX_OBS_BYTES = 64 + MAX_MASK_BYTES + 8 * (MAX_INTRUDERS + 1) + 4 * MAX_AGENTS
 MAX_ACT_BYTES = 8192  # reports carry a small stats map; a recorded run's actions carry their link decisions
 MAX_CTL_BYTES = 65536
 ACTIONS = (-1, 0, 1)
@@ -47,6 +52,10 @@ class WireError(ValueError):
     def __init__(self, reason: str, detail: str = ""):
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
+
+
+class VersionError(RuntimeError):
+    """The other end speaks another wire version: nothing it sends can be read."""
 
 
 def check_team(team: str) -> str:
@@ -92,7 +101,7 @@ class Keys:
 def parse_id(key: str) -> int:
     """The agent id at the end of a key such as agentnet/T/msg/3; WireError('unknown_id') otherwise."""
     tail = key.rsplit("/", 1)[-1]
-    if not tail.isdigit() or len(tail) > 2 or (len(tail) > 1 and tail[0] == "0"):
+    if not tail.isdigit() or len(tail) > 3 or (len(tail) > 1 and tail[0] == "0"):
         raise WireError("unknown_id", f"key {key!r}")
     i = int(tail)
     if i >= MAX_AGENTS:
@@ -147,7 +156,25 @@ def mask(ids) -> int:
 
 def ids(m: int) -> list[int]:
     """Agent ids in a bit mask."""
-    return [i for i in range(MAX_AGENTS) if m >> i & 1]
+    return [i for i in range(m.bit_length()) if m >> i & 1]
+
+
+def mask_bytes(m: int) -> bytes:
+    """A bit mask as it travels: little-endian, no trailing zero bytes (b'' for none)."""
+    return m.to_bytes((m.bit_length() + 7) // 8, "little")
+
+
+OLD_WIRE = ("the sender runs an agentnet of wire version 1 (ids up to 63, masks as integers); this one speaks "
+            f"version {WIRE_VERSION}: run the same agentnet release on every machine of the team")
+
+
+def _mask(x, what: str) -> int:
+    """A received bit mask -> int; WireError('old_wire') for a version-1 integer, 'malformed' otherwise."""
+    if _is_int(x) and 0 <= x < 1 << 64:
+        raise WireError("old_wire", f"{what} is an integer: {OLD_WIRE}")
+    if type(x) is not bytes or len(x) > MAX_MASK_BYTES or (x and x[-1] == 0):
+        raise WireError("malformed", f"{what} is not a bit mask of ids 0..{MAX_AGENTS - 1}")
+    return int.from_bytes(x, "little")
 
 
 # msg/<id> -------------------------------------------------------------------------------------------
@@ -180,7 +207,7 @@ class Obs(NamedTuple):
 
 def pack_obs(tick: int, game: int, alive: bool, roster: int, ctl_seq: int, own: bytes, intr: bytes,
              team: bytes | None = None) -> bytes:
-    m = [tick, game, alive, roster, ctl_seq, own, intr]
+    m = [tick, game, alive, mask_bytes(roster), ctl_seq, own, intr]
     return msgpack.packb(m if team is None else m + [team])
 
 
@@ -190,8 +217,9 @@ def unpack_obs(payload: bytes) -> Obs:
         raise WireError("malformed", "obs is not a 7- or 8-element array")
     tick, game, alive, roster, ctl_seq, own, intr = m[:7]
     team = m[7] if len(m) == 8 else None
+    roster = _mask(roster, "obs roster")
     if not (_is_int(tick) and tick >= 0 and _is_int(game) and game >= 0 and type(alive) is bool
-            and _is_int(roster) and 0 <= roster < 1 << MAX_AGENTS and _is_int(ctl_seq) and ctl_seq >= 0
+            and _is_int(ctl_seq) and ctl_seq >= 0
             and type(own) is bytes and len(own) == 8 and type(intr) is bytes and len(intr) % 8 == 0
             and len(intr) <= 8 * MAX_INTRUDERS
             and (team is None or (type(team) is bytes and len(team) % 4 == 0 and len(team) <= 4 * MAX_AGENTS))):
@@ -237,6 +265,7 @@ MAX_DECISIONS = 200  # per record; more wait for the next one
 
 
 def pack_act(tick: int, action: int | None, peers: int, info: dict | None = None, rec: Rec | None = None) -> bytes:
+    peers = mask_bytes(peers)
     m = [tick, action, peers] if info is None and rec is None else [tick, action, peers, info]
     if rec is not None:
         m.append(list(rec))
@@ -262,8 +291,9 @@ def unpack_act(payload: bytes, rec: bool = True) -> Act:
         raise WireError("malformed", "act is not [tick, action, peers(, info(, rec))]")
     tick, action, peers = m[0], m[1], m[2]
     info = m[3] if len(m) >= 4 else None
+    peers = _mask(peers, "act peers")
     if not (_is_int(tick) and tick >= -1 and (action is None or (_is_int(action) and action in ACTIONS))
-            and _is_int(peers) and 0 <= peers < 1 << MAX_AGENTS and (info is None or type(info) is dict)):
+            and (info is None or type(info) is dict)):
         raise WireError("malformed", "act fields")
     return Act(tick, action, peers, info, _rec(m[4]) if len(m) == 5 and rec else None)
 

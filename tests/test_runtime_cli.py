@@ -226,3 +226,35 @@ def test_launch_json_matches_trainer_eval(tiny_model, team, tmp_path):
     assert rep["malformed"] == 0 and rep["faults"] == []
     assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
     assert f"team {team}: n={n}, {games} games, seed {seed}" in r.stdout
+
+
+def test_an_agent_of_wire_version_1_is_named_not_waited_for(team):
+    """An agent of the release before ids passed 63 sends its peers mask as a msgpack integer. The simulator
+    stops at once with an error that says so (exit code 1), instead of waiting out --start-timeout."""
+    import msgpack
+
+    ep = free_tcp_endpoint()
+    z = open_session(ZenohOptions(listen=[ep], multicast=False))
+    k = wire.Keys(team)
+    token = z.liveliness().declare_token(k.alive(0))
+    stop = threading.Event()
+
+    def old_agent():  # a version-1 status, as that release sent it every half second
+        while not stop.wait(0.2):
+            z.put(k.act(0), msgpack.packb([-1, None, 0, {"model": "x", "run": "r"}]))
+
+    t = threading.Thread(target=old_agent)
+    t.start()
+    try:
+        t0 = time.monotonic()
+        p = subprocess.run([*CLI, "sim", "--n", "1", "--team", team, "--connect", ep, "--no-multicast",
+                            "--start-timeout", "60"], capture_output=True, text=True, timeout=50)
+        took = time.monotonic() - t0
+    finally:
+        stop.set()
+        t.join()
+        token.undeclare()
+        z.close()
+    assert p.returncode == 1, p.stderr
+    assert "wire version 1" in p.stderr and f"agentnet/{team}/act/0" in p.stderr
+    assert took < 30  # not the 60 s start timeout

@@ -35,13 +35,14 @@ def scenario(model, team, **kw):
 # Parsing ------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("spec,ids", [("3", [3]), ("0-4", [0, 1, 2, 3, 4]), ("0,2,5", [0, 2, 5]),
-                                      ("7, 0-2", [0, 1, 2, 7]), ("63", [63])])
+                                      ("7, 0-2", [0, 1, 2, 7]), ("63", [63]), ("64-66", [64, 65, 66]),
+                                      ("255", [255])])
 def test_parse_ids(spec, ids):
     assert wire.parse_ids(spec) == ids
 
 
 @pytest.mark.parametrize("spec,why", [("", "not an id"), ("a", "not an id"), ("1-", "not an id"), ("-1", "not an id"),
-                                      ("4-2", "backwards"), ("64", "0..63"), ("0-99999", "not an id"),
+                                      ("4-2", "backwards"), ("256", "0..255"), ("0-99999", "not an id"),
                                       ("1,1", "twice"), ("0-3,2", "twice")])
 def test_parse_ids_rejects(spec, why):
     with pytest.raises(ValueError, match=why):
@@ -337,3 +338,26 @@ def test_launch_reports_an_agent_whose_thread_died(tiny_model, team, tmp_path, m
     left = [e for e in rep["events"] if e.get("event") == "leave" and e["agent"] == 1]
     assert left and left[0]["game"] == 0 and left[0]["step"] < 30, rep["events"]
     assert rep["results"][0]["games"] == 2  # the others played on
+
+
+@pytest.mark.usefixtures("no_leaks")
+def test_ids_past_63_play_trainer_eval_games(tiny_model, team):
+    """70 v 70 in two containers (ids 0..69, so masks past 64 bits) and one 70-agent batch: one game cut at 6
+    steps, step for step the game trainer eval plays, under a lossy link too."""
+    from sim.game import DT
+
+    n, steps, seed = 70, 6, 3
+    rep = launch(scenario(tiny_model, team, n=n, games=1, seed=seed, max_steps=steps,
+                          processes=[list(range(0, 35)), list(range(35, 70))], sweep={"drop": [0.0, 0.3]}),
+                 record=True)
+    m = load_model(tiny_model)
+    for run, drop in zip(rep["runs"], (0.0, 0.3), strict=True):
+        ref = rollout(n, seed, indices=[0], policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
+                      max_time=steps * DT, link=LinkSpec(drop=drop))
+        assert run["steps"] == steps
+        np.testing.assert_array_equal(run["traj"]["phi"], ref.traj["phi"])
+        assert set(run["drops"]) <= {"link_drop"} and run["missing_acts"] == {} and run["malformed"] == 0
+        assert (run["drops"].get("link_drop", 0) > 0) == (drop > 0)
+        assert sorted(run["agents"], key=int) == [str(i) for i in range(n)]
+        assert all(a["acted"] == steps for a in run["agents"].values())
+    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
