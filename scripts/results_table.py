@@ -387,12 +387,29 @@ def latency() -> list[str]:
     return out
 
 
+def stale() -> list[str]:
+    """scripts/stale_training.sh: the stale-trained fine-tune against its twin, captures / expert by latency."""
+    lats = ("0", "100", "200")
+    out = head(["fine-tune of fov360-w1", "n"] + [f"{lat} ms ({int(lat) // 20} ticks)" for lat in lats], len(lats) + 1)
+    for name, what in (("twin", "twin: fresh messages"), ("stale", "stale: 0-200 ms latency"),
+                       ("stale-nobear", "stale, no bearing loss")):
+        for n in (9, 15):
+            cells = []
+            for lat in lats:
+                d = load(f"stale_{name}_{lat}")
+                cells.append(f"{by_n(d)[n]:.3f}" if d and n in by_n(d) else "")
+            if any(cells):
+                out.append(row([what, n] + cells))
+    return out
+
+
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
           "policy-cost": policy_cost, "cores": cores, "probes": probes,
           "variants": variants, "baselines": baselines,
-          "radio-9": lambda: radio(9), "radio-15": lambda: radio(15), "latency": latency}
+          "radio-9": lambda: radio(9), "radio-15": lambda: radio(15), "latency": latency,
+          "stale": stale}
 
 
 def pages() -> list[Path]:

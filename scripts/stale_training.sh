@@ -5,7 +5,8 @@
 # old. Then both are evaluated as scripts/latency_sweep.sh evaluates the shipped models: n = 9 and 15, 200 paired
 # games per point on held-out seed 2026, latency 0, 100 and 200 ms (0, 5 and 10 ticks), no jitter. Resumable:
 # training resumes from its checkpoint and results already written are skipped. RUNS (default ~/runs) holds the
-# training runs.
+# training runs. A third run, stale-nobear, drops the bearing loss as well (--bearing-loss 0), so that the message
+# is free to carry more than the sender's bearing of the moment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
@@ -20,8 +21,9 @@ print(t['iters'] == t['iters_planned'])" "$out/manifest.json")" = True ] || .ven
 train twin &
 train stale --latency-ms 0-200 --jitter-ms 10 &
 wait
+train stale-nobear --latency-ms 0-200 --jitter-ms 10 --bearing-loss 0
 for L in 0 100 200; do
-  for m in twin stale; do
+  for m in twin stale stale-nobear; do
     slot; ev "stale_${m}_$L" --model "$RUNS/ft-$m" --sizes 9,15 --games 200 --latency-ms "$L" --tick-ms 20 \
       --max-age 10 &
   done
