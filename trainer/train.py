@@ -6,6 +6,8 @@ visited by the policy's own closed-loop games, all labelled by the expert. The l
 entropy on the defenders the expert employs; the rest are "don't care". With comm-dropout, the
 messages that arrive are drawn by the project's link model (sim.link), as `trainer eval` and the
 runtime draw them: a pure function of the seed, the state's place in the step, the step and the link.
+With --latency-ms, DAgger states keep their game's last max_age + 1 states, and each receiver reads what
+each teammate said when its freshest arrived message was sent (ages(), TeamNet.forward(stale=...)).
 """
 
 from __future__ import annotations
