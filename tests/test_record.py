@@ -177,7 +177,7 @@ def test_records_off_the_wire_are_checked():
                 ["host", 3, b"", b"", [1, 2, 3]],  # decisions not in fives
                 ["host", -1, b"", b"", []], ["host", 3, b"", b"", ["x"] * 5], "rec"):
         with pytest.raises(wire.WireError) as e:
-            wire.unpack_act(msgpack.packb([7, 1, 1, None, bad]))
+            wire.unpack_act(msgpack.packb([7, 1, b"\x01", None, bad]))
         assert e.value.reason == "malformed"
 
 

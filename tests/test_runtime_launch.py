@@ -132,7 +132,7 @@ def _injector(team: str, endpoint: str, seen: dict, stop: threading.Event) -> No
             (k.msg("abc"), msgpack.packb([5, b"ab"])),  # unknown id
             (k.msg(1), msgpack.packb([0, b"ab"])),  # a step from the past
             (k.obs(1), b"\x00garbage"),
-            (k.obs(0), msgpack.packb([10**6, 0, True, 1, 0, b"\0" * 8, b"\0" * 9])),
+            (k.obs(0), msgpack.packb([10**6, 0, True, b"\x01", 0, b"\0" * 8, b"\0" * 9])),  # 9 bytes of intr
             (k.act(0), b"\xff" * 10),
             (k.act(50), wire.pack_act(3, 1, 0)),
             (k.ctl, b"\x81\xa4type\xa4boom"),
