@@ -19,10 +19,15 @@ ev sizes_greedy360 --model greedy --fov 360 --sizes 1-15 --games 200 &
 ev sizes_greedy180 --model greedy --fov 180 --sizes 1-15 --games 200 &
 wait
 ev sizes_engineered --model engineered --fov 360 --sizes 1-15 --games 200
-# Teams larger than any trained (teams in containers play these): 20 games at n = 30, 3 at n = 60.
-for m in fov360-w1 fov180-w2 fov360-w1-deepsets; do
-  slot; ev large30_$m --model models/$m --sizes 30 --games 20 &
-  slot; ev large60_$m --model models/$m --sizes 60 --games 3 &
-done
+# Teams larger than any trained (teams in containers play these): 50 games at n = 20 and 30, 20 at 45 and 60.
+large() {  # name, then trainer eval's --model (and --fov) arguments
+  local name=$1; shift
+  slot; ev large20-30_$name "$@" --sizes 20,30 --games 50 &
+  slot; ev large45-60_$name "$@" --sizes 45,60 --games 20 &
+}
+for m in fov360-w1 fov180-w2 fov360-w1-deepsets; do large $m --model models/$m; done
+large greedy360 --model greedy --fov 360
+large greedy180 --model greedy --fov 180
+large engineered --model engineered --fov 360
 wait
 scripts/drop_sweep.sh  # the drop-rate figure

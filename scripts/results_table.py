@@ -46,7 +46,8 @@ SIZES = [("expert", "sizes_expert", "expert"),
          ("fov360-w1-deepsets", "sizes_fov360-w1-deepsets", "policy"),
          ("greedy 360°", "sizes_greedy360", "policy"), ("greedy 180°", "sizes_greedy180", "policy"),
          ("engineered 360°", "sizes_engineered", "policy")]
-LARGE = ("fov360-w1", "fov180-w2", "fov360-w1-deepsets")
+LARGE = (("fov360-w1", "fov360-w1"), ("fov180-w2", "fov180-w2"), ("fov360-w1-deepsets", "fov360-w1-deepsets"),
+         ("greedy 360°", "greedy360"), ("greedy 180°", "greedy180"), ("engineered 360°", "engineered"))
 
 
 def headline() -> list[str]:
@@ -71,20 +72,15 @@ def sizes() -> list[str]:
 
 
 def large() -> list[str]:
-    """Teams larger than any trained on: mean captures (ratio to the expert) at n = 30 and 60."""
-    runs = {(m, n): load(f"large{n}_{m}") for m in LARGE for n in (30, 60)}
-    out = head(["n", "games", "expert"] + list(LARGE), len(LARGE) + 2)
-    for n in (30, 60):
-        got = [runs[(m, n)] for m in LARGE if runs[(m, n)]]
-        if not got:
-            continue
-        r0 = got[0]["results"][0]
-        cells = []
-        for m in LARGE:
-            d = runs[(m, n)]
-            r = d["results"][0] if d else None
-            cells.append(f"{r['policy_captures']:.2f} ({r['ratio']:.3f})" if r else "")
-        out.append(row([n, r0["games"], f"{r0['expert_captures']:.2f}"] + cells))
+    """Teams larger than any trained on: captures / expert at n = 20, 30, 45 and 60, with the expert's mean."""
+    runs = {m: {r["n"]: r for f in ("large20-30", "large45-60") if (d := load(f"{f}_{m}")) for r in d["results"]}
+            for _, m in LARGE}
+    out = head(["n", "games", "expert captures"] + [c for c, _ in LARGE], len(LARGE) + 2)
+    for n in (20, 30, 45, 60):
+        got = [runs[m][n] for _, m in LARGE if n in runs[m]]
+        if got:
+            out.append(row([n, got[0]["games"], f"{got[0]['expert_captures']:.2f}"]
+                           + [f"{runs[m][n]['ratio']:.3f}" if n in runs[m] else "" for _, m in LARGE]))
     return out
 
 
