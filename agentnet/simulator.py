@@ -169,9 +169,6 @@ class SimService:
         except wire.WireError as e:
             with self.cv:
                 self.drops[e.reason] += 1
-                if e.reason == "old_wire":
-                    self.old_wire.setdefault(str(s.key_expr), str(e))
-                    self.cv.notify_all()
             return
         up = s.kind == zenoh.SampleKind.PUT
         with self.cv:

@@ -368,35 +368,30 @@ def radio(n: int = 9) -> list[str]:
 LATENCIES = ("0", "20", "40", "60", "100", "140", "200")
 
 
-def latency() -> list[str]:
-    """trainer eval --latency-ms L --tick-ms 20 --max-age 10: captures / expert against the latency."""
-    cols = [f"{lat} ms ({int(lat) // 20} tick{'' if lat == '20' else 's'})" for lat in LATENCIES]
-    out = head(["model", "n"] + cols, len(LATENCIES) + 1)
-    for name in ("fov360-w1", "fov180-w2"):
+def by_latency(first: str, models: tuple[tuple[str, str], ...], lats: tuple[str, ...]) -> list[str]:
+    """Captures / expert against the latency (20 ms ticks), per (results file prefix, row name) and n = 9, 15:
+    results/PREFIX_LAT.json."""
+    cols = [f"{lat} ms ({int(lat) // 20} tick{'' if lat == '20' else 's'})" for lat in lats]
+    out = head([first, "n"] + cols, len(lats) + 1)
+    for prefix, name in models:
         for n in (9, 15):
-            cells = []
-            for lat in LATENCIES:
-                d = load(f"latency_{name}_{lat}")
-                cells.append(f"{by_n(d)[n]:.3f}" if d and n in by_n(d) else "")
+            got = [by_n(load(f"{prefix}_{lat}")) for lat in lats]
+            cells = [f"{r[n]:.3f}" if n in r else "" for r in got]
             if any(cells):
                 out.append(row([name, n] + cells))
     return out
 
 
+def latency() -> list[str]:
+    """trainer eval --latency-ms L --tick-ms 20 --max-age 10: captures / expert against the latency."""
+    return by_latency("model", tuple((f"latency_{m}", m) for m in ("fov360-w1", "fov180-w2")), LATENCIES)
+
+
 def stale() -> list[str]:
     """scripts/stale_training.sh: the stale-trained fine-tune against its twin, captures / expert by latency."""
-    lats = ("0", "100", "200")
-    out = head(["fine-tune of fov360-w1", "n"] + [f"{lat} ms ({int(lat) // 20} ticks)" for lat in lats], len(lats) + 1)
-    for name, what in (("twin", "twin: fresh messages"), ("stale", "stale: 0-200 ms latency"),
-                       ("stale-nobear", "stale, no bearing loss")):
-        for n in (9, 15):
-            cells = []
-            for lat in lats:
-                d = load(f"stale_{name}_{lat}")
-                cells.append(f"{by_n(d)[n]:.3f}" if d and n in by_n(d) else "")
-            if any(cells):
-                out.append(row([what, n] + cells))
-    return out
+    return by_latency("fine-tune of fov360-w1", (("stale_twin", "twin: fresh messages"),
+                                                 ("stale_stale", "stale: 0-200 ms latency"),
+                                                 ("stale_stale-nobear", "stale, no bearing loss")), ("0", "100", "200"))
 
 
 TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,

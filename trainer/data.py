@@ -45,28 +45,28 @@ def random_states(rng: np.random.Generator, B: int, N: int, M: int):
     return phi, np.ones((B, N), bool), p, np.ones((B, M), bool)
 
 
+def observed(phi, d_alive, p, i_alive, fov: int) -> tuple[torch.Tensor, ...]:
+    """Raw states (numpy) -> what psi and mu read, as tensors: own, intr, intr_mask, agent_mask."""
+    obs = observe(phi, d_alive, p, i_alive, fov)
+    f = torch.from_numpy
+    return (f(obs.own.astype(np.float32)), f(np.ascontiguousarray(obs.intr, dtype=np.float32)),
+            f(obs.intr_mask), f(obs.agent_mask))
+
+
 def label(phi, d_alive, p, i_alive, fov: int) -> Batch:
     """Observations and expert labels for raw states (numpy) -> torch Batch."""
     act, employed = expert_actions(phi, p, d_alive, i_alive, hold_tol=HOLD_TOL, checked=False)
-    obs = observe(phi, d_alive, p, i_alive, fov)
     f = torch.from_numpy
-    return Batch(
-        f(obs.own.astype(np.float32)), f(np.ascontiguousarray(obs.intr, dtype=np.float32)),
-        f(obs.intr_mask), f(obs.agent_mask), f(act + 1), f(employed & d_alive),
-    )
+    return Batch(*observed(phi, d_alive, p, i_alive, fov), f(act + 1), f(employed & d_alive))
 
 
 def past_obs(phi, d_alive, p, i_alive, fov: int) -> tuple[torch.Tensor, ...]:
     """The observations of a state's history (visited(history=A)): phi (B, A+1, N), d_alive, p (B, A+1, M, 2),
     i_alive -> own (B, A+1, N, 2), intr (B, A+1, N, M, 2), intr_mask (B, A+1, N, M) as tensors."""
-    B, A1, N = phi.shape
-    M = p.shape[2]
-    obs = observe(phi.reshape(B * A1, N), d_alive.reshape(B * A1, N), p.reshape(B * A1, M, 2),
-                  i_alive.reshape(B * A1, M), fov)
-    f = torch.from_numpy
-    return (f(obs.own.astype(np.float32)).reshape(B, A1, N, 2),
-            f(np.ascontiguousarray(obs.intr, dtype=np.float32)).reshape(B, A1, N, M, 2),
-            f(obs.intr_mask).reshape(B, A1, N, M))
+    B, A1 = phi.shape[:2]
+    flat = (x.reshape((B * A1,) + x.shape[2:]) for x in (phi, d_alive, p, i_alive))
+    own, intr, intr_mask, _ = observed(*flat, fov)
+    return tuple(x.reshape((B, A1) + x.shape[1:]) for x in (own, intr, intr_mask))
 
 
 def visited(traj: dict, every: int, history: int = 0) -> tuple[np.ndarray, ...]:

@@ -324,7 +324,6 @@ class TeamNet(nn.Module):
             logits = self.nu(torch.cat([rho, s], -1))
         return (logits, err) if aux else logits
 
-
     @torch.jit.ignore
     def stale_team(self, msg, own, intr, intr_mask, age):
         """What each receiver reads under latency: msg (B, N, w) said now, the A + 1 latest states (now first:

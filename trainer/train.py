@@ -201,7 +201,7 @@ def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.nd
     return added
 
 
-NETWORK = ("arch", "width", "hidden", "layers", "feat", "body_frame", "scan_dim", "scan_layers", "relay")
+NETWORK = [f.name for f in fields(Config) if f.name not in ("fov", "comm_dropout")]  # what the weights fit
 
 
 def start_from(net: TeamNet, cfg: TrainConfig) -> None:
