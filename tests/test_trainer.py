@@ -485,3 +485,21 @@ def test_stale_fine_tuning_starts_from_a_model(tmp_path):
               tmp_path / "bad", show_progress=False)
     with pytest.raises(ValueError, match="--init"):
         check(TrainConfig(init=str(tmp_path / "nothing")))
+
+
+def test_max_agents_caps_the_states_of_a_large_group():
+    """--max-agents: a group of n defenders holds min(batch / groups, max_agents // n) states, at least one,
+    from random placements and from the DAgger pool alike."""
+    from trainer.data import Pool
+    from trainer.train import group_size
+
+    cfg = TrainConfig(batch=256, groups=4, max_agents=576)
+    assert [group_size(cfg, n) for n in (1, 9, 10, 30, 60, 600)] == [64, 64, 57, 19, 9, 1]
+    assert group_size(TrainConfig(batch=256, groups=4), 60) == 64  # 0: no cap
+    pool = Pool()
+    for n in (3, 30):
+        pool.add(np.zeros((100, n)), np.ones((100, n), bool))
+    rng = np.random.default_rng(0)
+    got = {s[0].shape[1]: s[0].shape[0] for s in (pool.sample(rng, lambda n: group_size(cfg, n), {3: 1, 30: 1})
+                                                  for _ in range(20))}
+    assert got == {3: 64, 30: 19}

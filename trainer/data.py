@@ -7,6 +7,7 @@ states come from random placements or from the policy's own closed-loop games (D
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,12 +106,13 @@ class Pool:
     def __len__(self) -> int:
         return sum(v[0].shape[0] for v in self.by_n.values())
 
-    def sample(self, rng: np.random.Generator, B: int, weights: dict[int, float]):
+    def sample(self, rng: np.random.Generator, B: int | Callable[[int], int], weights: dict[int, float]):
+        """B states of one size n drawn ~ weights (B may be a function of n)."""
         sizes = sorted(self.by_n)
         w = np.array([weights.get(n, 0.0) for n in sizes])
         n = sizes[rng.choice(len(sizes), p=w / w.sum())]
         arrs = self.by_n[n]
-        idx = rng.integers(0, arrs[0].shape[0], B)
+        idx = rng.integers(0, arrs[0].shape[0], B(n) if callable(B) else B)
         return [a[idx] for a in arrs]
 
     def state_dict(self) -> dict:

@@ -50,6 +50,9 @@ class TrainConfig(Config):
     iters: int = option(6800, "Optimizer steps.", min=1)
     batch: int = option(256, "States per step.", min=1)
     groups: int = option(4, "Team sizes mixed in one step (the batch is split between them).", min=1)
+    max_agents: int = option(0, "Cap on the defenders in one group: a group of N holds min(BATCH / GROUPS, "
+                             "MAX_AGENTS / N) states, so a large team costs a step about what a small one does. "
+                             "0: no cap.", min=0)
     lr: float = option(1e-3, "Adam learning rate (cosine decay to 5 %).", gt=0.0)
     seed: int = option(1, "Training seed (evaluate on another).")
     n_max: int = option(9, "Largest team size in training (defenders and intruders).", min=1)
@@ -104,6 +107,12 @@ def check(cfg: TrainConfig) -> None:
         problems.append(f"--batch must be >= --groups ({cfg.groups}), got {cfg.batch}")
     if problems:
         raise ValueError("; ".join(problems))
+
+
+def group_size(cfg: TrainConfig, n: int) -> int:
+    """States in one group of teams of n defenders (--batch, --groups, --max-agents)."""
+    per = cfg.batch // cfg.groups
+    return max(1, min(per, cfg.max_agents // n)) if cfg.max_agents else per
 
 
 def latency_range(text: str) -> tuple[float, float]:
@@ -307,11 +316,11 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             logit_parts, label_parts, bear = [], [], []
             for group in range(cfg.groups):
                 if len(pool) and rng.random() < cfg.pool_frac:
-                    states = pool.sample(rng, cfg.batch // cfg.groups,
+                    states = pool.sample(rng, lambda n: group_size(cfg, n),
                                          {n: weights[n - 1] for n in range(1, cfg.n_max + 1)})
                 else:
                     N, M = rng.choice(cfg.n_max, 2, p=weights) + 1
-                    states = random_states(rng, cfg.batch // cfg.groups, N, M)
+                    states = random_states(rng, group_size(cfg, N), N, M)
                 b = label(*states[:4], cfg.fov)
                 stale = None
                 if len(states) > 4:  # a DAgger state and its history: messages as latency delivers them
