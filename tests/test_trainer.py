@@ -300,6 +300,17 @@ def test_radio_masks_what_training_delivers():
     ks = {len(relay_rounds(cfg, it, 0, phi)) for it in range(40)}
     assert ks == {1, 2, 3}  # every depth from 1 to --rounds
     assert relay_rounds(TrainConfig(), 3, 0, phi) == []
+    # A spread of ranges: every round of a state hears through that state's range, with its own losses.
+    spread = TrainConfig(radio="disc:0.3-1.2", relay=True, rounds=3, comm_dropout=0.3, iters=100)
+    phi = np.random.default_rng(0).uniform(0, 2 * np.pi, (64, 6))
+    alone = TrainConfig(radio="disc:0.3-1.2")
+    for it in range(5):
+        for m in relay_rounds(spread, it, 1, phi):
+            radio = delivered(alone, it, 1, phi).numpy()  # the radio alone: no losses, the games' ranges
+            assert not (m.numpy() & ~radio).any()  # nothing beyond the state's range
+        rounds = [m.numpy() for m in relay_rounds(spread, it, 1, phi)]
+        if len(rounds) > 1:
+            assert (rounds[0] != rounds[1]).any()  # each round its own losses
     with pytest.raises(ValueError, match="--radio"):
         check(TrainConfig(radio="disc:-1"))
     with pytest.raises(ValueError, match="--relay needs"):

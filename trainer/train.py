@@ -166,7 +166,8 @@ radio_parse = functools.lru_cache(parse)  # the training loop asks for the same 
 
 def delivered(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> torch.Tensor | None:
     """What comm-dropout and the radio (sim.radio, from the defenders' angles phi (B, N)) both let through
-    at step `it`, (B, N, N) [receiver, sender]; None when every message arrives."""
+    at link step `it` to games group * B .. group * B + B - 1, (B, N, N) [receiver, sender]; None when every
+    message arrives. A game's disc range (disc:LO-HI) follows from the game alone, its losses from the step."""
     heard = links(cfg, it, group, *phi.shape)
     if not cfg.radio:
         return heard
@@ -178,11 +179,12 @@ def delivered(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> torch.T
 
 def relay_rounds(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> list:
     """A relay's exchange rounds before mu reads: 1..cfg.rounds (drawn from (seed, step), not the run's rng),
-    each through its own comm-dropout draws and the state's radio."""
+    each through its own comm-dropout and radio draws (link step it + (j + 1) * iters, after every training
+    step's own) for the same games, so each state keeps its radio range in every round, as a game does."""
     if not cfg.relay:
         return []
     k = int(np.random.default_rng([cfg.seed, it, group]).integers(1, cfg.rounds + 1))
-    return [delivered(cfg, it, group + (j + 1) * cfg.groups, phi) for j in range(k)]
+    return [delivered(cfg, it + (j + 1) * cfg.iters, group, phi) for j in range(k)]
 
 
 def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
