@@ -490,7 +490,11 @@ def test_stale_fine_tuning_starts_from_a_model(tmp_path):
     train(cfg, tmp_path / "ft", show_progress=False)
     log = [json.loads(x) for x in (tmp_path / "ft" / "log.jsonl").read_text().splitlines()]
     assert log[0]["it"] == 0 and log[0]["added"] > 0
-    assert load_model(tmp_path / "ft").manifest["training"]["config"]["latency_ms"] == "0-100"
+    tr = load_model(tmp_path / "ft").manifest["training"]
+    assert tr["config"]["latency_ms"] == "0-100"
+    base = load_model(src).manifest["training"]
+    assert tr["init"] == {"model": str(src), "training": base}  # the manifest keeps what the start cost
+    assert tr["cpu_s_with_init"] == pytest.approx(tr["cpu_s"] + base["cpu_s"], abs=0.11)
     with pytest.raises(ValueError, match="another network"):
         train(TrainConfig(iters=1, init=str(src), n_max=3, hidden=16, feat=12, layers=2, **SCAN),
               tmp_path / "bad", show_progress=False)

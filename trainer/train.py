@@ -390,6 +390,11 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                      "params": param_count(net),
                      "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
     }
+    if cfg.init:  # what the fine-tuned weights cost before this run
+        base = json.loads((Path(cfg.init) / "manifest.json").read_text()).get("training", {})
+        extra["training"]["init"] = {"model": cfg.init, "training": base}
+        extra["training"]["cpu_s_with_init"] = round(extra["training"]["cpu_s"] + base.get("cpu_s_with_init",
+                                                                                         base.get("cpu_s", 0)), 1)
     extra["evaluation"] = probe_history(out / "log.jsonl", cfg)
     extra["radio"] = radio_parse(cfg.radio).to_dict() if cfg.radio else None  # what it trained with
     export_model(net, out, extra)
