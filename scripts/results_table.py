@@ -294,9 +294,14 @@ def shipped() -> list[str]:
             continue
         man = json.loads(f.read_text())
         t = man["training"]
-        cpu = f"{t['cpu_s'] / 60:.0f}" if "cpu_s" in t else ""
-        out.append(row([f"`models/{m}`", man.get("arch", "deepsets"), f"`{t['command']}`",
-                        f"{t['iters']:,} of {t['iters_planned']:,}", cpu, f"{t['wall_s'] / 60:.0f}"]))
+        stages = [t]  # a fine-tuned model (--init): the run it started from, then its own
+        while "init" in stages[0]:
+            stages.insert(0, stages[0]["init"]["training"])
+        cpu = f"{t.get('cpu_s_with_init', t.get('cpu_s', 0)) / 60:.0f}" if "cpu_s" in t else ""
+        commands = ", then ".join(f"`{x['command']}`" for x in stages)
+        out.append(row([f"`models/{m}`", man.get("arch", "deepsets"), commands,
+                        " + ".join(f"{x['iters']:,} of {x['iters_planned']:,}" for x in stages), cpu,
+                        f"{sum(x['wall_s'] for x in stages) / 60:.0f}"]))
     return out
 
 
@@ -317,7 +322,9 @@ def probes() -> list[str]:
     mans += [(what, folder / f"{f}.json") for f, what in RUNS]
     for name, f in mans:
         if f.exists():
-            for p in json.loads(f.read_text()).get("evaluation", {}).get("probes", []):
+            man = json.loads(f.read_text())
+            before = (man["training"].get("init") or {}).get("evaluation") or {}  # a fine-tune: its start's probes
+            for p in before.get("probes", []) + man.get("evaluation", {}).get("probes", []):
                 out.append(row([name, f"{p['it']:,}"] + [f"{p['ratio'][k]:.3f}" for k in ("3", "6", "9", "15")]))
     return out
 
@@ -394,7 +401,25 @@ def stale() -> list[str]:
                                                  ("stale_stale-nobear", "stale, no bearing loss")), ("0", "100", "200"))
 
 
-TABLES = {"headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
+# scripts/large_training.sh: results/tune_NAME_30.json and _60.json (tuning seed 555), what NAME is
+LARGE_RECIPE = (("fov360-w1-n9", "trained on teams of up to 9 (the weights before the fine-tune)"),
+                ("ft-twin", "+ 2,000 steps fine-tuned on teams of up to 9 (lr 3e-4; the stale twin)"),
+                ("ft30-a", "+ 1,200 steps on teams of up to 30, --max-agents 576 (47 CPU min: over budget)"),
+                ("large-360", "+ 900 steps on teams of up to 30, --max-agents 432 (shipped as fov360-w1)"),
+                ("large-180", "fov180-w2 + the same 900 steps"))
+
+
+def large_recipe() -> list[str]:
+    """scripts/large_training.sh: captures / expert at n = 30 and 60 on the tuning seed, with CPU minutes."""
+    out = head(["starting from fov360-w1 (unless named)", "n = 30 (30 games)", "n = 60 (10 games)"], 2)
+    for name, what in LARGE_RECIPE:
+        got = [by_n(load(f"tune_{name}_{n}")).get(n) for n in (30, 60)]
+        if any(g is not None for g in got):
+            out.append(row([what] + ["" if g is None else f"{g:.3f}" for g in got]))
+    return out
+
+
+TABLES = {"large-recipe": large_recipe, "headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
           "policy-cost": policy_cost, "cores": cores, "probes": probes,

@@ -493,7 +493,8 @@ def test_stale_fine_tuning_starts_from_a_model(tmp_path):
     tr = load_model(tmp_path / "ft").manifest["training"]
     assert tr["config"]["latency_ms"] == "0-100"
     base = load_model(src).manifest["training"]
-    assert tr["init"] == {"model": str(src), "training": base}  # the manifest keeps what the start cost
+    assert tr["init"] == {"model": str(src), "training": base,  # the manifest keeps what the start was and cost
+                          "evaluation": load_model(src).manifest["evaluation"]}
     assert tr["cpu_s_with_init"] == pytest.approx(tr["cpu_s"] + base["cpu_s"], abs=0.11)
     with pytest.raises(ValueError, match="another network"):
         train(TrainConfig(iters=1, init=str(src), n_max=3, hidden=16, feat=12, layers=2, **SCAN),

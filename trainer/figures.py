@@ -170,12 +170,18 @@ def plot_latency(results: list[dict], path: Path) -> Path:
     return _save_panels(fig, panels, path)
 
 
+def probes_of(man: dict) -> list[dict]:
+    """A manifest's training probes; a fine-tuned model's (--init) start with those of the run it started from."""
+    before = (man.get("training", {}).get("init") or {}).get("evaluation") or {}
+    return before.get("probes", []) + man.get("evaluation", {}).get("probes", [])
+
+
 def plot_training(models: dict[str, dict], path: Path) -> Path:
     """Closed-loop probe ratio (paired with the expert) against training wall time, from the manifests."""
     fig, ax = plt.subplots(figsize=(6, 3.8))
     for (name, man), color in zip(sorted(models.items()), plt.rcParams["axes.prop_cycle"].by_key()["color"],
                                   strict=False):
-        probes = man["evaluation"]["probes"]
+        probes = probes_of(man)
         t = [p["wall_s"] / 60 for p in probes]
         for n, style in (("9", "o-"), ("15", "s:")):
             ax.plot(t, [p["ratio"][n] for p in probes], style, color=color, ms=4, label=f"{name}, n = {n}")
@@ -309,7 +315,7 @@ def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
         made.append(plot_latency(latencies, out / "captures_vs_latency.png"))
     trained = {d.name: json.loads((d / "manifest.json").read_text()) for d in sorted(Path(models_dir).iterdir())
                if (d / "manifest.json").is_file()}
-    trained = {k: m for k, m in trained.items() if m.get("evaluation", {}).get("probes")}
+    trained = {k: m for k, m in trained.items() if probes_of(m)}
     if trained:
         made.append(plot_training(trained, out / "training_progress.png"))
     for name in ("fov360-w1", "fov180-w2"):

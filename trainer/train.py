@@ -391,8 +391,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                      "config": asdict(cfg), "final_loss": ema_loss, "final_acc": ema_acc},
     }
     if cfg.init:  # what the fine-tuned weights cost before this run
-        base = json.loads((Path(cfg.init) / "manifest.json").read_text()).get("training", {})
-        extra["training"]["init"] = {"model": cfg.init, "training": base}
+        src = json.loads((Path(cfg.init) / "manifest.json").read_text())
+        base = src.get("training", {})
+        extra["training"]["init"] = {"model": cfg.init, "training": base, "evaluation": src.get("evaluation")}
         extra["training"]["cpu_s_with_init"] = round(extra["training"]["cpu_s"] + base.get("cpu_s_with_init",
                                                                                          base.get("cpu_s", 0)), 1)
     extra["evaluation"] = probe_history(out / "log.jsonl", cfg)
