@@ -404,9 +404,7 @@ def stale() -> list[str]:
 # scripts/large_training.sh: results/tune_NAME_30.json and _60.json (tuning seed 555), what NAME is
 LARGE_RECIPE = (("fov360-w1-n9", "trained on teams of up to 9 (the weights before the fine-tune)"),
                 ("ft-twin", "+ 2,000 steps fine-tuned on teams of up to 9 (lr 3e-4; the stale twin)"),
-                ("ft30-a", "+ 1,200 steps on teams of up to 30, --max-agents 576 (47 CPU min: over budget)"),
-                ("large-360", "+ 900 steps on teams of up to 30, --max-agents 432 (shipped as fov360-w1)"),
-                ("large-180", "fov180-w2 + the same 900 steps"))
+                ("ft30-a", "+ 1,200 steps on teams of up to 30, --max-agents 576 (47 CPU min: over budget)"))
 
 
 def large_recipe() -> list[str]:

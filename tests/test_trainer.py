@@ -356,9 +356,12 @@ def test_bad_train_config(tmp_path):
 
 
 def test_defaults_are_the_shipped_recipe():
-    """TrainConfig's defaults, so `trainer train --fov 360 --width 1`, are what models/fov360-w1 was trained with."""
-    shipped = json.loads(open("models/fov360-w1/manifest.json").read())["training"]["config"]
-    assert TrainConfig.from_dict(shipped) == TrainConfig()
+    """TrainConfig's defaults, so `trainer train --fov 360 --width 1`, are what models/fov360-w1 was first trained
+    with (it was then fine-tuned on larger teams, --init: scripts/large_training.sh)."""
+    run = json.loads(open("models/fov360-w1/manifest.json").read())["training"]
+    while "init" in run:
+        run = run["init"]["training"]
+    assert TrainConfig.from_dict(run["config"]) == TrainConfig()
     assert Config.from_dict(json.loads(open("models/fov360-w1/manifest.json").read())["network"]) == Config()
     out = CliRunner().invoke(app, ["train", "--help"], terminal_width=200).output
     assert "shipped recipe" in out and "--arch deepsets" in out
