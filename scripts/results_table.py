@@ -112,8 +112,9 @@ def fit() -> list[str]:
 STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, 15,001 steps (`fov360-w1-deepsets`), clean links"),
          ("exp_scan5000_fov360-w1", "scan (2-layer bidirectional GRU) + bearing loss + 2 DAgger rounds, 5,000 "
                                     "steps (the same recipe stopped short), clean links"),
-         ("sizes_fov360-w1", "the same for 6,800 steps (`fov360-w1`), clean links"),
-         ("dropcheck_fov360-w1_0.3", "the same scan model at 30 % message drop"),
+         ("sizes_fov360-w1-n9", "the same for 6,800 steps, clean links"),
+         ("sizes_fov360-w1", "+ 900 steps on teams of up to 30 (`fov360-w1`), clean links"),
+         ("dropcheck_fov360-w1_0.3", "the 6,800-step model at 30 % message drop"),
          ("dropcheck_cd0.3_0.3", "+ comm-dropout 0.3 in training, at 30 % drop (earlier loss draws)"),
          ("dropcheck_fov360-w1-drop30_0.3", "comm-dropout 0.5 in training instead (`fov360-w1-drop30`), at 30 % drop")]
 
