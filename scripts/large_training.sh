@@ -29,4 +29,12 @@ train large-360 models/fov360-w1 --fov 360 --width 1 --iters 900 --max-agents 43
 train large-180 models/fov180-w2 --fov 180 --width 2 --iters 900 --max-agents 432 &
 wait
 train ft30-a models/fov360-w1 --fov 360 --width 1 --iters 1200 --max-agents 576
-for m in large-360 large-180 ft30-a; do tune $m; done
+tune ft30-a
+# Held out (seed 2026): large-180 at n = 9 and 15 (200 games), 30 (50) and 60 (20); large-360 is shipped as
+# models/fov360-w1, and scripts/evaluate_shipped.sh evaluates it.
+E() { local out=results/large-180_$1.json; shift; [ -f "$out" ] || .venv/bin/trainer eval --model "$RUNS/large-180" \
+  "$@" --seed 2026 --json "$out" > /dev/null; }
+E 30 --sizes 30 --games 50 &
+E 60 --sizes 60 --games 20 &
+wait
+E 9-15 --sizes 9,15 --games 200 --jobs 2
