@@ -409,8 +409,8 @@ LARGE_RECIPE = (("fov360-w1-n9", "trained on teams of up to 9 (the weights befor
 
 
 def large_recipe() -> list[str]:
-    """scripts/large_training.sh: captures / expert at n = 30 and 60 on the tuning seed, with CPU minutes."""
-    out = head(["starting from fov360-w1 (unless named)", "n = 30 (30 games)", "n = 60 (10 games)"], 2)
+    """scripts/large_training.sh: captures / expert at n = 30 and 60 on the tuning seed 555."""
+    out = head(["fov360-w1's first weights", "n = 30 (30 games)", "n = 60 (10 games)"], 2)
     for name, what in LARGE_RECIPE:
         got = [by_n(load(f"tune_{name}_{n}")).get(n) for n in (30, 60)]
         if any(g is not None for g in got):

@@ -106,13 +106,13 @@ class Pool:
     def __len__(self) -> int:
         return sum(v[0].shape[0] for v in self.by_n.values())
 
-    def sample(self, rng: np.random.Generator, B: int | Callable[[int], int], weights: dict[int, float]):
-        """B states of one size n drawn ~ weights (B may be a function of n)."""
+    def sample(self, rng: np.random.Generator, size: Callable[[int], int], weights: dict[int, float]):
+        """size(n) states of one team size n, n drawn ~ weights."""
         sizes = sorted(self.by_n)
         w = np.array([weights.get(n, 0.0) for n in sizes])
         n = sizes[rng.choice(len(sizes), p=w / w.sum())]
         arrs = self.by_n[n]
-        idx = rng.integers(0, arrs[0].shape[0], B(n) if callable(B) else B)
+        idx = rng.integers(0, arrs[0].shape[0], size(n))
         return [a[idx] for a in arrs]
 
     def state_dict(self) -> dict:
