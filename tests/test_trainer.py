@@ -266,6 +266,22 @@ def test_tiny_training_resumes_reproducibly(tmp_path):
     assert load_model(b_dir).manifest["training"]["iters"] == 40
 
 
+def test_resume_may_change_when_to_probe_and_checkpoint_only(tmp_path):
+    """A run resumed with another --probe-every / --ckpt-every ends with the weights of one that never probed:
+    probes and checkpoints do not touch the training's random draws. Any other setting is still refused."""
+    base = dict(arch="deepsets", bearing_loss=0.0, iters=12, batch=16, dagger=0, n_max=3, probe_games=2, **TINY)
+    a = train(TrainConfig(**base, probe_every=0), tmp_path / "a", show_progress=False)
+    b_dir = tmp_path / "b"
+    train(TrainConfig(**base, probe_every=1), b_dir, show_progress=False, minutes=0.0)  # probes, then stops
+    assert "probe" in (b_dir / "log.jsonl").read_text()
+    b = train(TrainConfig(**base, probe_every=0, ckpt_every=5), b_dir, show_progress=False)
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(x, y), k
+    assert load_model(b_dir).manifest["training"]["config"]["probe_every"] == 0
+    with pytest.raises(ValueError, match="--lr"):
+        train(TrainConfig(**{**base, "lr": 0.5}, probe_every=0), b_dir, show_progress=False)
+
+
 def test_tiny_training_with_comm_dropout_and_dagger(tmp_path):
     """Comm-dropout in the steps and in the DAgger games (played through sim.link's links)."""
     cfg = TrainConfig(iters=6, batch=8, dagger=1, dagger_games=1, n_max=3, probe_every=0, comm_dropout=0.5,

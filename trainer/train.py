@@ -109,6 +109,11 @@ def check(cfg: TrainConfig) -> None:
         raise ValueError("; ".join(problems))
 
 
+# Settings that say only when to checkpoint and probe, not what the steps compute: a resumed run may change them
+# (the manifest's config keeps the values it ended with, and `resumed_with` the command).
+WHEN_ONLY = ("ckpt_every", "probe_every")
+
+
 def group_size(cfg: TrainConfig, n: int) -> int:
     """States in one group of teams of n defenders (--batch, --groups, --max-agents)."""
     per = cfg.batch // cfg.groups
@@ -269,7 +274,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
         except ValueError as e:
             raise ValueError(f"{ckpt} cannot be resumed: {e}; use a new --out or --no-resume") from None
         if differ := [f"--{f.name.replace('_', '-')} {getattr(saved, f.name)} there, {getattr(cfg, f.name)} here"
-                      for f in fields(cfg) if getattr(saved, f.name) != getattr(cfg, f.name)]:
+                      for f in fields(cfg) if getattr(saved, f.name) != getattr(cfg, f.name)
+                      and f.name not in WHEN_ONLY]:
             raise ValueError(f"{ckpt} was made with a different configuration ({'; '.join(differ)}); "
                              "use a new --out or --no-resume")
         net.load_state_dict(st["net"])
