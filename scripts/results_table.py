@@ -418,7 +418,32 @@ def large_recipe() -> list[str]:
     return out
 
 
-TABLES = {"large-recipe": large_recipe, "headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
+# Relay recipes on the tuning seed: results file suffix, what differs from the shipped relay's command, its manifest
+RELAY_RECIPE = [("fov360-w2-relay", "shipped: `--radio disc:0.3-2.0 --iters 4000` (teams of up to 9)",
+                 ROOT / "models" / "fov360-w2-relay" / "manifest.json"),
+                ("relay-n12", "`--radio disc:0.5-2.0 --n-max 12 --max-agents 432 --iters 3500`",
+                 ROOT / "results" / "run_relay-n12.json"),
+                ("relay-n15", "`--radio disc:0.3-2.0 --n-max 15 --max-agents 432 --iters 2700`",
+                 ROOT / "results" / "run_relay-n15.json")]
+
+
+def relay_recipe() -> list[str]:
+    """Relay recipes: captures / expert at n = 9 / 15 under a disc radio, tuning seed 555, 100 games per point."""
+    out = head(["relay recipe (`--fov 360 --width 2 --relay` plus)", "CPU min"]
+               + [f"R = {r}" for r in ("2.0", "1.0", "0.7")], 4)
+    for name, what, man in RELAY_RECIPE:
+        cells = []
+        for r in ("2.0", "1.0", "0.7"):
+            got = by_n(load(f"tune_{name}_{r}"))
+            cells.append(" / ".join(f"{got[n]:.3f}" for n in (9, 15)) if 9 in got and 15 in got else "")
+        cpu = f"{json.loads(man.read_text())['training']['cpu_s'] / 60:.0f}" if man.exists() else ""
+        if any(cells):
+            out.append(row([what, cpu] + cells))
+    return out
+
+
+TABLES = {"large-recipe": large_recipe, "relay-recipe": relay_recipe,
+          "headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
           "policy-cost": policy_cost, "cores": cores, "probes": probes,
