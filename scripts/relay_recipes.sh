@@ -6,7 +6,7 @@
 #   twin-w1:    fov360-w1-radio's command without --radio.
 # Recipes are compared with the shipped relay on the tuning seed 555 (n = 9 and 15, 100 games, disc R = 2.0,
 # 1.0, 0.7: results/tune_*.json); the twins with their radio models on held-out seed 2026 (200 games, R = 1.0
-# and 0.7: results/radio_twin-*.json). --probe-every 0: probes do not change the weights, and the budget is
+# and 0.7: results/twin_*.json). --probe-every 0: probes do not change the weights, and the budget is
 # the training's. Resumable: training resumes from its checkpoint and results already written are skipped.
 # RUNS (default ~/runs) holds the training runs. Two jobs at a time: the machine has 2 cores.
 set -euo pipefail
@@ -41,7 +41,7 @@ cp "$RUNS/twin-relay/manifest.json" results/run_twin-relay.json
 cp "$RUNS/twin-w1/manifest.json" results/run_twin-w1.json
 for R in 1.0 0.7; do
   for m in twin-relay twin-w1; do
-    slot; ev "radio_${m}_$R" --model "$RUNS/$m" --sizes 9,15 --games 200 --radio "disc:$R" &
+    slot; ev "twin_${m#twin-}_$R" --model "$RUNS/$m" --sizes 9,15 --games 200 --radio "disc:$R" &
   done
 done
 wait

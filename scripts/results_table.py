@@ -442,7 +442,24 @@ def relay_recipe() -> list[str]:
     return out
 
 
-TABLES = {"large-recipe": large_recipe, "relay-recipe": relay_recipe,
+TWINS = [("`fov360-w1-radio` (`--radio disc:0.3-2.0 --iters 4000`)", "radio_fov360-w1-radio"),
+         ("the same command without `--radio`", "twin_w1"),
+         ("`fov360-w2-relay` (`--relay --radio disc:0.3-2.0 --iters 4000`)", "radio_fov360-w2-relay"),
+         ("the same command without `--radio`", "twin_relay")]
+
+
+def radio_twins() -> list[str]:
+    """The radio models against their twins trained without a radio: held out, 200 games, disc R = 1.0, 0.7."""
+    out = head(["model", "R = 1.0, n = 9", "n = 15", "R = 0.7, n = 9", "n = 15"], 4)
+    for what, prefix in TWINS:
+        cells = [f"{by_n(d)[n]:.3f}" if (d := load(f"{prefix}_{r}")) and n in by_n(d) else ""
+                 for r in ("1.0", "0.7") for n in (9, 15)]
+        if any(cells):
+            out.append(row([what] + cells))
+    return out
+
+
+TABLES = {"large-recipe": large_recipe, "relay-recipe": relay_recipe, "radio-twins": radio_twins,
           "headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
