@@ -227,6 +227,15 @@ def prepare_bags(bags: Path, one: bool) -> None:
         bags.rmdir()
 
 
+def router_endpoint(avoid: list[str]) -> str:
+    """A free tcp endpoint for the launcher's router, on none of the ports it must also listen on: a caller
+    that picked its monitor endpoint the same way may hold a port the OS hands out again."""
+    taken = {e.rsplit(":", 1)[-1] for e in avoid}
+    while (ep := free_tcp_endpoint()).rsplit(":", 1)[1] in taken:
+        pass
+    return ep
+
+
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
            on_start=None, secure: Path | None = None, bags: Path | None = None) -> dict:
@@ -244,7 +253,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         prepare_bags(Path(bags), one=sc.sweep_field is None)
     fov = sc.fov or model.fov
     team = sc.team or f"{sc.name}-{os.getpid()}"
-    own_ep = free_tcp_endpoint()
+    own_ep = router_endpoint(list(zopts.listen) + list(monitor or []))
     conf = {"router": zopts.config_file, "simulator": zopts.config_file}
     agent_conf: dict[int, str] = {}
     if secure is not None:

@@ -209,3 +209,12 @@ def test_agent_stops_cleanly_on_sigterm(tiny_model, team):
     out = "".join(lines) + p.communicate(timeout=20)[0]
     assert p.returncode == 0, out
     assert "exits: 0 ticks acted" in out
+
+
+def test_router_endpoint_avoids_the_ports_it_must_also_listen_on(monkeypatch):
+    """The OS may hand a caller's monitor port out again: the launcher's own endpoint never takes it."""
+    import agentnet.launcher as launcher
+
+    handed = iter(["tcp/127.0.0.1:40001", "tcp/127.0.0.1:40001", "tcp/127.0.0.1:40002"])
+    monkeypatch.setattr(launcher, "free_tcp_endpoint", lambda: next(handed))
+    assert launcher.router_endpoint(["tcp/0.0.0.0:40001"]) == "tcp/127.0.0.1:40002"
