@@ -427,13 +427,16 @@ RELAY_RECIPE = [("fov360-w2-relay", "shipped: `--radio disc:0.3-2.0 --iters 4000
                  ROOT / "results" / "run_relay-n15.json")]
 
 
+TUNE_RANGES = ("2.0", "1.0", "0.7")
+
+
 def relay_recipe() -> list[str]:
     """Relay recipes: captures / expert at n = 9 / 15 under a disc radio, tuning seed 555, 100 games per point."""
     out = head(["relay recipe (`--fov 360 --width 2 --relay` plus)", "CPU min"]
-               + [f"R = {r}" for r in ("2.0", "1.0", "0.7")], 4)
+               + [f"R = {r}" for r in TUNE_RANGES], 4)
     for name, what, man in RELAY_RECIPE:
         cells = []
-        for r in ("2.0", "1.0", "0.7"):
+        for r in TUNE_RANGES:
             got = by_n(load(f"tune_{name}_{r}"))
             cells.append(" / ".join(f"{got[n]:.3f}" for n in (9, 15)) if 9 in got and 15 in got else "")
         cpu = f"{json.loads(man.read_text())['training']['cpu_s'] / 60:.0f}" if man.exists() else ""
