@@ -227,6 +227,15 @@ def prepare_bags(bags: Path, one: bool) -> None:
         bags.rmdir()
 
 
+def tail(path: Path, lines: int = 5) -> str:
+    """The last lines of a log, indented, for an error message."""
+    try:
+        text = path.read_text(errors="replace").splitlines()[-lines:]
+    except OSError:
+        return "  (no log)"
+    return "\n".join("  " + t for t in text) or "  (empty log)"
+
+
 def router_endpoint(avoid: list[str]) -> str:
     """A free tcp endpoint for the launcher's router, on none of the ports it must also listen on: a caller
     that picked its monitor endpoint the same way may hold a port the OS hands out again."""
@@ -289,9 +298,11 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     finished = False
     try:
         procs.start_router(router_cmd)
-        if not wait_listening(own_ep, ROUTER_START_S):
-            raise RuntimeError(f"the launcher's zenoh router did not listen on {own_ep} within {ROUTER_START_S} s; "
-                               f"see {logs / 'router.log'}")
+        if not wait_listening(own_ep, ROUTER_START_S, alive=lambda: procs.router.poll() is None):
+            code = procs.router.poll()
+            why = f"exited with code {code}" if code is not None else f"did not listen within {ROUTER_START_S} s"
+            raise RuntimeError(f"the launcher's zenoh router on {own_ep} {why}; see {logs / 'router.log'}:\n"
+                               + tail(logs / "router.log"))
         if on_start is not None:
             on_start(team, logs)
         with open_session(client) as z:

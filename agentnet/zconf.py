@@ -94,8 +94,9 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
         return f"tcp/{host}:{s.getsockname()[1]}"
 
 
-def wait_listening(endpoint: str, timeout: float = 10.0) -> bool:
-    """Wait until a tcp/HOST:PORT endpoint accepts connections."""
+def wait_listening(endpoint: str, timeout: float = 10.0, alive=None) -> bool:
+    """Wait until a tcp/HOST:PORT endpoint accepts connections; give up at `timeout` s, or as soon as
+    `alive()` (if given: is the process that should listen still running?) says False."""
     import time
 
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
@@ -105,5 +106,7 @@ def wait_listening(endpoint: str, timeout: float = 10.0) -> bool:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
                 return True
         except OSError:
+            if alive is not None and not alive():
+                return False
             time.sleep(0.02)
     return False

@@ -218,3 +218,23 @@ def test_router_endpoint_avoids_the_ports_it_must_also_listen_on(monkeypatch):
     handed = iter(["tcp/127.0.0.1:40001", "tcp/127.0.0.1:40001", "tcp/127.0.0.1:40002"])
     monkeypatch.setattr(launcher, "free_tcp_endpoint", lambda: next(handed))
     assert launcher.router_endpoint(["tcp/0.0.0.0:40001"]) == "tcp/127.0.0.1:40002"
+
+
+def test_a_router_that_cannot_start_fails_the_launch_at_once(tiny_model, team, monkeypatch, tmp_path):
+    """A router that exits (here: its port is taken) is reported with its log, before the start-up limit."""
+    import socket
+
+    import agentnet.launcher as launcher
+
+    held = socket.socket()  # bound, not listening: connections are refused and the router cannot bind it
+    held.bind(("127.0.0.1", 0))
+    ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
+    monkeypatch.setattr(launcher, "router_endpoint", lambda avoid: ep)
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match="exited with code") as e:
+            launch(scenario(tiny_model, team, n=2, games=1, seed=1), logs=tmp_path / "logs")
+    finally:
+        held.close()
+    assert time.monotonic() - t0 < launcher.ROUTER_START_S / 2
+    assert "router.log" in str(e.value) and "(empty log)" not in str(e.value)
