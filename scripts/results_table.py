@@ -424,7 +424,9 @@ RELAY_RECIPE = [("fov360-w2-relay", "shipped: `--radio disc:0.3-2.0 --iters 4000
                 ("relay-n12", "`--radio disc:0.5-2.0 --n-max 12 --max-agents 432 --iters 3500`",
                  ROOT / "results" / "run_relay-n12.json"),
                 ("relay-n15", "`--radio disc:0.3-2.0 --n-max 15 --max-agents 432 --iters 2700`",
-                 ROOT / "results" / "run_relay-n15.json")]
+                 ROOT / "results" / "run_relay-n15.json"),
+                ("relay-ft", "over the budget: the shipped relay, then `--init` it with `--n-max 15 --max-agents 432 "
+                 "--dagger 1 --iters 2000 --lr 5e-4`", ROOT / "results" / "run_relay-ft.json")]
 
 
 TUNE_RANGES = ("2.0", "1.0", "0.7")
@@ -439,9 +441,25 @@ def relay_recipe() -> list[str]:
         for r in TUNE_RANGES:
             got = by_n(load(f"tune_{name}_{r}"))
             cells.append(" / ".join(f"{got[n]:.3f}" for n in (9, 15)) if 9 in got and 15 in got else "")
-        cpu = f"{json.loads(man.read_text())['training']['cpu_s'] / 60:.0f}" if man.exists() else ""
+        t = json.loads(man.read_text())["training"] if man.exists() else {}
+        cpu = f"{t.get('cpu_s_with_init', t['cpu_s']) / 60:.0f}" if t else ""  # a fine-tune counts its start
         if any(cells):
             out.append(row([what, cpu] + cells))
+    return out
+
+
+def relay_ablation() -> list[str]:
+    """The relay with its psi cut off from what teammates said (scripts/relay_ablation.py), tuning seed 555."""
+    d = load("relay_ablation")
+    if not d:
+        return []
+    cols = list(next(iter(d["ratio"].values())))
+    out = head(["psi hears, the step before"] + [f"R = {c.split('/')[0]}, n = {c.split('/')[1]}" for c in cols],
+               len(cols))
+    what = {"relay": "every message that arrived (as shipped)", "own only": "its own message only",
+            "nothing": "nothing"}
+    for v, cells in d["ratio"].items():
+        out.append(row([what.get(v, v)] + [f"{cells[c]:.3f}" for c in cols]))
     return out
 
 
@@ -463,6 +481,7 @@ def radio_twins() -> list[str]:
 
 
 TABLES = {"large-recipe": large_recipe, "relay-recipe": relay_recipe, "radio-twins": radio_twins,
+          "relay-ablation": relay_ablation,
           "headline": headline, "sizes": sizes, "dropcheck": dropcheck, "drop": drop,
           "runtime-drop": runtime_drop, "width": width, "ablation": ablation, "large": large, "fit": fit,
           "steps": steps, "shipped": shipped,
