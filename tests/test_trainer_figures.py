@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 
 from trainer.cli import app
 from trainer.export import export_model
+from trainer.figures import size_lines
 from trainer.model import Config, TeamNet
 
 TINY = dict(hidden=12, feat=12, layers=2)
@@ -54,3 +55,15 @@ def test_figures_without_results_is_a_clear_error(tmp_path):
                                  "--out", str(tmp_path / "f")])
     assert r.exit_code != 0
     assert "no eval results" in r.output
+
+
+def test_the_size_figure_draws_each_model_folder_by_name(tmp_path):
+    """sizes_<model>.json is the model's line whatever path it was evaluated from; an earlier evaluation of the same
+    path (sizes_<model>-n9.json) is left out, so the legend names only what ships."""
+    (tmp_path / "fov360-w1").mkdir()
+    res = [{"_file": "sizes_expert.json", "model": "expert"},
+           {"_file": "sizes_fov360-w1.json", "model": "/root/runs/large-360"},
+           {"_file": "sizes_fov360-w1-n9.json", "model": "models/fov360-w1"},
+           {"_file": "sizes_greedy180.json", "model": "greedy"},
+           {"_file": "width_fov360_w1.json", "model": "models/fov360-w1"}]
+    assert [r["model"] for r in size_lines(res, tmp_path)] == ["expert", "fov360-w1", "greedy"]

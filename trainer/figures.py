@@ -35,13 +35,33 @@ def load_results(folder: Path) -> list[dict]:
 
 def _label(r: dict) -> str:
     m = str(r["model"]).rstrip("/").split("/")[-1]
-    return m if m in ("expert", "greedy", "engineered") else f"learned {m}"
+    return m if m in BASELINE_NAMES else f"learned {m}"
 
 
 def mean_ratio(r: dict, max_n: int = 9) -> float:
     rows = [x for x in r["results"] if x["n"] <= max_n]
     e = sum(x["expert_captures"] for x in rows)
     return sum(x["policy_captures"] for x in rows) / e if e else float("nan")
+
+
+BASELINE_NAMES = ("expert", "greedy", "engineered")
+
+
+def size_lines(results: list[dict], models_dir: Path) -> list[dict]:
+    """The results the team-size figure draws: sizes_<baseline>.json, and sizes_<model>.json for each model
+    folder in models_dir, named by that folder (the file holds the shipped weights' figures, whatever path they
+    were evaluated from). Other sizes_* files (sizes_fov360-w1-n9.json: fov360-w1 before its fine-tune) are left
+    out."""
+    out = []
+    for r in results:
+        name = r["_file"].removeprefix("sizes_").removesuffix(".json")
+        if not r["_file"].startswith("sizes_"):
+            continue
+        if r["model"] in BASELINE_NAMES:
+            out.append(r)
+        elif (models_dir / name).is_dir():
+            out.append({**r, "model": name})
+    return out
 
 
 def plot_sizes(results: list[dict], path: Path) -> Path:
@@ -60,7 +80,7 @@ def plot_sizes(results: list[dict], path: Path) -> Path:
     ax.set_xlabel("team size n (n vs n)")
     ax.set_ylabel("mean captures")
     ax.axvline(9.5, color="grey", ls=":", lw=1)
-    ax.text(9.6, ax.get_ylim()[0] + 0.3, "beyond training sizes", color="grey", fontsize=8)
+    ax.text(9.6, ax.get_ylim()[0] + 0.3, "most models trained on n <= 9", color="grey", fontsize=8)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -298,7 +318,7 @@ def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
     if not res:
         raise FileNotFoundError(f"no eval results in {results_dir}; run `trainer eval ... --json {results_dir}/X.json`")
     made = []
-    sizes = [r for r in res if r["_file"].startswith("sizes_")]
+    sizes = size_lines(res, Path(models_dir))
     if sizes:
         made.append(plot_sizes(sorted(sizes, key=lambda r: r["model"] != "expert"), out / "captures_vs_size.png"))
     widths = [r for r in res if r["_file"].startswith("width_")]
