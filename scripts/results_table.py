@@ -425,8 +425,9 @@ RELAY_RECIPE = [("fov360-w2-relay", "shipped: `--radio disc:0.3-2.0 --iters 4000
                  ROOT / "results" / "run_relay-n12.json"),
                 ("relay-n15", "`--radio disc:0.3-2.0 --n-max 15 --max-agents 432 --iters 2700`",
                  ROOT / "results" / "run_relay-n15.json"),
-                ("relay-ft", "over the budget: the shipped relay, then `--init` it with `--n-max 15 --max-agents 432 "
-                 "--dagger 1 --iters 2000 --lr 5e-4`", ROOT / "results" / "run_relay-ft.json")]
+                ("relay-ft", "over the budget: the shipped relay, then `--init` it with `--radio disc:0.3-2.0 "
+                 "--n-max 15 --max-agents 432 --dagger 1 --iters 2000 --lr 5e-4 --seed 3`",
+                 ROOT / "results" / "run_relay-ft.json")]
 
 
 TUNE_RANGES = ("2.0", "1.0", "0.7")
