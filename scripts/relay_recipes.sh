@@ -4,7 +4,8 @@
 #   relay-n15:  the relay on teams of up to 15 under the shipped relay's radio (0.3..2.0), 2,700 steps;
 #   twin-relay: the shipped relay's command without --radio;
 #   twin-w1:    fov360-w1-radio's command without --radio;
-#   relay-ft:   over the budget, the shipped relay fine-tuned on teams of up to 15 (2,000 more steps);
+#   relay-ft:   over the budget, the shipped relay fine-tuned on teams of up to 15 (2,000 more steps; tuning
+#               seed, and held out: results/heldout_relay-ft_*.json);
 #   and the shipped relay with its psi cut off from teammates' messages (scripts/relay_ablation.py).
 # Recipes are compared with the shipped relay on the tuning seed 555 (n = 9 and 15, 100 games, disc R = 2.0,
 # 1.0, 0.7: results/tune_*.json); the twins with their radio models on held-out seed 2026 (200 games, R = 1.0
@@ -51,6 +52,9 @@ train relay-ft --init models/fov360-w2-relay --fov 360 --width 2 --relay --radio
   --max-agents 432 --dagger 1 --iters 2000 --lr 5e-4 --seed 3
 cp "$RUNS/relay-ft/manifest.json" results/run_relay-ft.json
 tune "$RUNS/relay-ft" relay-ft &
+for R in 2.0 1.0 0.7; do
+  ev "heldout_relay-ft_$R" --model "$RUNS/relay-ft" --sizes 9,15 --games 200 --radio "disc:$R"
+done &
 [ -f results/relay_ablation.json ] || .venv/bin/python scripts/relay_ablation.py models/fov360-w2-relay \
   --ranges 1.0,0.7 --seed 555 --games 100 --json results/relay_ablation.json &
 wait
