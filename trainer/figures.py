@@ -54,9 +54,9 @@ def size_lines(results: list[dict], models_dir: Path) -> list[dict]:
     out."""
     out = []
     for r in results:
-        name = r["_file"].removeprefix("sizes_").removesuffix(".json")
         if not r["_file"].startswith("sizes_"):
             continue
+        name = r["_file"].removeprefix("sizes_").removesuffix(".json")
         if r["model"] in BASELINE_NAMES:
             out.append(r)
         elif (models_dir / name).is_dir():
