@@ -47,9 +47,9 @@ def main() -> None:
     variants = a.variants.split(",")
     if bad := [v for v in variants if v not in CUTS]:
         ap.error(f"unknown variant(s) {bad}; use {', '.join(CUTS)}")
-    sizes, w = parse_sizes(a.sizes), max(m.width, 1)
+    sizes, ranges, w = parse_sizes(a.sizes), a.ranges.split(","), max(m.width, 1)
     out = {"model": a.model, "seed": a.seed, "games": a.games, "ratio": {}}
-    print(f"| psi hears | {' | '.join(f'R = {r}, n = {n}' for r in a.ranges.split(',') for n in sizes)} |")
+    print(f"| psi hears | {' | '.join(f'R = {r}, n = {n}' for r in ranges for n in sizes)} |")
     for v in variants:
         cut = CUTS[v]
 
@@ -57,7 +57,7 @@ def main() -> None:
             return m.psi(own, intr, seen, vals, cut(heard))
 
         cells = {}
-        for r in a.ranges.split(","):
+        for r in ranges:
             res = evaluate(team_policy(psi, m.mu, True, w), m.fov, sizes, a.games, a.seed, radio=parse(f"disc:{r}"),
                            width=w)
             cells.update({f"{r}/{x['n']}": round(x["ratio"], 4) for x in res})

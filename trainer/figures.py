@@ -18,6 +18,7 @@ import torch  # noqa: E402
 
 from sim.expert import expert_actions  # noqa: E402
 from sim.observe import visible  # noqa: E402
+from trainer.evaluate import BASELINES  # noqa: E402
 
 
 def load_results(folder: Path) -> list[dict]:
@@ -35,16 +36,13 @@ def load_results(folder: Path) -> list[dict]:
 
 def _label(r: dict) -> str:
     m = str(r["model"]).rstrip("/").split("/")[-1]
-    return m if m in BASELINE_NAMES else f"learned {m}"
+    return m if m in BASELINES else f"learned {m}"
 
 
 def mean_ratio(r: dict, max_n: int = 9) -> float:
     rows = [x for x in r["results"] if x["n"] <= max_n]
     e = sum(x["expert_captures"] for x in rows)
     return sum(x["policy_captures"] for x in rows) / e if e else float("nan")
-
-
-BASELINE_NAMES = ("expert", "greedy", "engineered")
 
 
 def size_lines(results: list[dict], models_dir: Path) -> list[dict]:
@@ -57,7 +55,7 @@ def size_lines(results: list[dict], models_dir: Path) -> list[dict]:
         if not r["_file"].startswith("sizes_"):
             continue
         name = r["_file"].removeprefix("sizes_").removesuffix(".json")
-        if r["model"] in BASELINE_NAMES:
+        if r["model"] in BASELINES:
             out.append(r)
         elif (models_dir / name).is_dir():
             out.append({**r, "model": name})
