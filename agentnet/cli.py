@@ -104,8 +104,9 @@ def _link(drop, loss, burst, latency, jitter, dup, reorder, reorder_ms):
 def _write_json(path: Path | None, res: dict) -> None:
     if path is None:
         return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res, indent=1) + "\n")
+    from sim.report import write_results  # the one results writer: adds the provenance
+
+    write_results(path, res, indent=1)
     typer.echo(f"results: {path}", err=True)
 
 

@@ -33,6 +33,7 @@ from agentnet.settings import Play, play_of, problems
 from sim.game import DT, initial_states, step
 from sim.observe import check_fov, observe
 from sim.radio import BIN, BINS, RadioSpec
+from sim.report import size_entry
 from sim.rollout import rollout
 
 log = logging.getLogger("agentnet.sim")
@@ -465,8 +466,6 @@ class SimService:
         fovs = sorted({int(i.get("fov", -1)) for i in infos})
         if fovs and fovs != [c.fov]:
             log.warning("agents' models were trained with fov %s but the simulator observes with fov %d", fovs, c.fov)
-        exp = np.array([g["expert"] for g in per_game], float)
-        pol = np.array([g["policy"] for g in per_game], float)
         lat_ms = np.asarray(lat) * 1000.0 if lat else np.zeros(1)
         offered = tot["link_offered"]
         malformed_reasons = ("malformed", "oversized", "width", "unknown_id", "own_id")
@@ -481,12 +480,7 @@ class SimService:
             "team": c.team,
             "mode": c.mode,
             "rate_hz": c.rate_hz if c.mode == "realtime" else None,
-            "results": [{
-                "n": c.n, "games": len(per_game), "expert_captures": float(exp.mean()),
-                "policy_captures": float(pol.mean()),
-                "ratio": float(pol.sum() / exp.sum()) if exp.sum() else (1.0 if not pol.sum() else None),
-                "per_game": per_game,
-            }],
+            "results": [size_entry(c.n, per_game)],
             "steps": steps_total,
             "steps_per_s": steps_total / play_s if play_s > 0 else None,
             "p50_ms": float(np.percentile(lat_ms, 50)),

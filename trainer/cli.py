@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import json
 import shlex
 import sys
 import typing
@@ -172,11 +171,13 @@ def eval_(
     t = Table("n", "expert", "policy", "ratio",
               title=f"{model} (fov {f}, drop {drop}{where}, seed {seed}, {games} games)")
     for r in rows:
-        t.add_row(str(r["n"]), f"{r['expert_captures']:.2f}", f"{r['policy_captures']:.2f}", f"{r['ratio']:.3f}")
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"  # None: the expert captured nothing (sim.report)
+        t.add_row(str(r["n"]), f"{r['expert_captures']:.2f}", f"{r['policy_captures']:.2f}", ratio)
     Console().print(t)
     if json_path:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(res) + "\n")
+        from sim.report import write_results
+
+        write_results(json_path, res)
     if plot:
         from trainer.figures import plot_sizes
 

@@ -18,6 +18,7 @@ from sim.baselines import engineered, flood, greedy
 from sim.link import LinkSpec
 from sim.observe import Observation
 from sim.radio import RadioSpec
+from sim.report import size_entry
 from sim.rollout import rollout
 
 BASELINES = ("expert", "greedy", "engineered", "flood")
@@ -166,13 +167,8 @@ def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress
             pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width,
                           tick_ms=tick_ms, max_age=max_age).captures
             exp = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
-        e, p = float(exp.mean()), float(pol.mean())
-        out.append({
-            "n": n, "games": games, "expert_captures": e, "policy_captures": p,
-            "ratio": p / e if e > 0 else (1.0 if p == 0 else float("inf")),
-            "per_game": [{"index": int(i), "expert": int(a), "policy": int(b)}
-                         for i, a, b in zip(idx, exp, pol, strict=True)],
-        })
+        out.append(size_entry(n, [{"index": int(i), "expert": int(a), "policy": int(b)}
+                                  for i, a, b in zip(idx, exp, pol, strict=True)]))
         if progress is not None:
             progress(n, out[-1])
     return out
