@@ -24,6 +24,7 @@ from bench_runtime import ROOT, groups
 
 from agentnet.launcher import launch
 from agentnet.scenario import parse
+from sim.report import provenance
 
 LADDER = [10, 20, 30, 50, 75, 100, 150, 200, 300]
 
@@ -96,7 +97,7 @@ def main() -> None:
         out["captures_vs_rate"] = {"team": teams[0], "games": args.captures_games,
                                    "runs": [run(model, teams[0], r, args.captures_games, None, args.seed)
                                             for r in LADDER]}
-    print(json.dumps(out, indent=1))
+    print(json.dumps({**out, "provenance": provenance()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from sim.report import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -54,7 +56,8 @@ def main() -> None:
             print(json.dumps(rounds[-1]), file=sys.stderr, flush=True)
     print(json.dumps({"model": args.model, "n": args.n, "games": args.games, "jobs": args.jobs, "cpus": os.cpu_count(),
                       "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-                      "ratio_median": statistics.median(r["ratio"] for r in rounds), "rounds": rounds}, indent=1))
+                      "ratio_median": statistics.median(r["ratio"] for r in rounds), "rounds": rounds,
+                      "provenance": provenance()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import torch
 from agentnet.model import load_model
 from sim.game import initial_states
 from sim.observe import observe
+from sim.report import provenance
 
 
 def inputs(n: int, width: int, seed: int = 0):
@@ -99,7 +100,8 @@ def main() -> None:
         {"model": p.name if a.fresh else str(p), "arch": m.manifest.get("arch", "deepsets"), "core": core(m.manifest),
          "psi_mu_us_median": round(statistics.median(t), 1),
          "min": round(min(t), 1), "max": round(max(t), 1), "ratio_to_first": round(statistics.median(t) / base, 2)}
-        for p, m, t in zip(paths, models, times, strict=True)]}, indent=2))
+        for p, m, t in zip(paths, models, times, strict=True)],
+        "provenance": provenance()}, indent=2))
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from bench_runtime import ROOT, groups, stand_in_model
 
 from agentnet.launcher import launch
 from agentnet.scenario import parse
+from sim.report import provenance
 
 
 def run(model: Path, args, record: bool) -> dict:
@@ -89,7 +90,7 @@ def main() -> None:
                                                                       for r in rounds),
                        "bag_mb_median": statistics.median(r["recorded"]["bag"]["mb"] for r in rounds)},
            "rounds": rounds}
-    print(json.dumps(out, indent=1))
+    print(json.dumps({**out, "provenance": provenance()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ import numpy as np
 
 from agentnet.launcher import launch
 from agentnet.scenario import parse
+from sim.report import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -180,7 +181,7 @@ def main() -> None:
                                 "p99_ms_median": statistics.median(f["p99_ms"] for f in floor),
                                 "agents_cpu_ms_per_step_median":
                                     statistics.median(f["cpu_ms_per_step"]["agents"] for f in floor)}
-    print(json.dumps(out, indent=1))
+    print(json.dumps({**out, "provenance": provenance()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from pathlib import Path
 from agentnet import secure
 from agentnet.launcher import launch
 from agentnet.scenario import parse
+from sim.report import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("plain", "secure")
@@ -90,7 +91,7 @@ def main() -> None:
            "machine": f"{platform.machine()} {platform.system()} {platform.release()}",
            "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
            "command": "python benchmarks/bench_secure.py " + " ".join(sys.argv[1:]),
-           "summary": summarize(rounds), "rounds": rounds}
+           "summary": summarize(rounds), "rounds": rounds, "provenance": provenance()}
     text = json.dumps(out, indent=1)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

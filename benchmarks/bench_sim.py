@@ -32,6 +32,7 @@ from scipy.optimize import linear_sum_assignment
 
 from sim.expert import assign, expert_actions
 from sim.oneonone import EPS, chase, heading, pair_values, solve
+from sim.report import provenance
 from sim.rollout import HOLD_TOL, rollout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -155,6 +156,7 @@ def main() -> None:
     batch_steps = int(res.steps.max())
 
     print(json.dumps({
+        "provenance": provenance(),
         "command": "python benchmarks/bench_sim.py " + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()),
         "machine": {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

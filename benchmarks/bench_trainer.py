@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from agentnet.model import load_model
+from sim.report import provenance
 from sim.rollout import rollout
 from trainer.data import label, random_states, size_weights
 from trainer.evaluate import team_policy
@@ -78,6 +79,7 @@ def main() -> None:
         rollout(9, 100 + r, games=a.games, policy="expert")
         ev_exp.append(a.games / (time.perf_counter() - t))
     print(json.dumps({
+        "provenance": provenance(),
         "torch_threads": 1,
         "train": {"batch_states": cfg.batch, "hidden": cfg.hidden, "layers": cfg.layers,
                   "states_per_s_median": round(statistics.median(x[0] for x in tr), 1),

@@ -27,6 +27,7 @@ import zenoh
 
 from agentnet.launcher import cpu_seconds
 from agentnet.zconf import ZenohOptions, make_config
+from sim.report import provenance
 
 PREFIX = "floor"
 
@@ -203,7 +204,8 @@ def main() -> None:
     if args.agent is not None:
         agent(args.agent, args.n, args.prefix, args.endpoint, args.model)
         return
-    print(json.dumps(simulator(args.n, args.steps, args.prefix, args.router, args.model), indent=1))
+    print(json.dumps({**simulator(args.n, args.steps, args.prefix, args.router, args.model),
+                      "provenance": provenance()}, indent=1))
 
 
 if __name__ == "__main__":

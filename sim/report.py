@@ -74,7 +74,9 @@ def provenance(command: str | Sequence[str] | None = None) -> dict:
     """How a results file was made: the command line (`command`, a string or an argv; default this process's),
     the commit of this checkout (with whether tracked files differ from it; "unknown" outside a git checkout or
     without git), the UTC date and the machine. Never raises: a results file is worth more than a perfect stamp."""
-    head = _git("rev-parse", "HEAD")
+    top = _git("rev-parse", "--show-toplevel")
+    # a copy of the code inside some other repository is not that repository's commit
+    head = _git("rev-parse", "HEAD") if top and Path(top.strip()).resolve() == REPO else None
     status = _git("status", "--porcelain", "--untracked-files=no") if head else None
     if command is None:
         command = sys.argv
