@@ -30,11 +30,12 @@ import numpy as np
 
 from agentnet import wire
 from agentnet.link import Inbound, LinkSpec, check_rules
+from agentnet.wire import DROPPED, LATE, MISSED, RADIO, READ, READ_OLDER  # wire.INBOX codes
 from sim import radio as radio_model
+from sim.link import TICK_MS
 from sim.radio import BIN, BINS, RadioSpec
 
 log = logging.getLogger("agentnet.agent")
-READ, READ_OLDER, DROPPED, LATE, RADIO, MISSED = range(6)  # wire.INBOX codes
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
 
 
@@ -45,7 +46,7 @@ class Protocol:
     mode: str = "lockstep"
     comm_deadline_s: float = 0.5
     max_age: int = 0  # use a teammate's message up to this many ticks old
-    tick_ms: float = 20.0  # lockstep: what a tick stands for; link delays count in ticks of it
+    tick_ms: float = TICK_MS  # lockstep: what a tick stands for; link delays count in ticks of it
 
 
 class Agent:

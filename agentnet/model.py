@@ -1,7 +1,8 @@
 """Load an exported model folder (psi.pt, mu.pt, manifest.json) with torch alone.
 
-Every way a folder can be wrong ends in ModelError with a message that names the folder
-and the problem, so a daemon or an evaluation fails before it starts, not mid-game.
+The manifest follows agentnet.manifest, the format's one declaration. Every way a folder can be wrong
+ends in ModelError with a message that names the folder and the problem, so a daemon or an evaluation
+fails before it starts, not mid-game.
 """
 
 from __future__ import annotations
@@ -12,8 +13,7 @@ from pathlib import Path
 
 import torch
 
-FORMAT_VERSION = 1
-REQUIRED = ("format_version", "width", "bits", "fov")
+from agentnet.manifest import check
 
 
 class ModelError(ValueError):
@@ -53,25 +53,9 @@ def load_model(path: str | Path, width: int | None = None) -> Model:
         manifest = json.loads((path / "manifest.json").read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ModelError(f"{path / 'manifest.json'} is not valid JSON: {e}") from None
-    if not isinstance(manifest, dict):
-        raise ModelError(f"{path / 'manifest.json'} must hold a JSON object")
-    missing = [k for k in REQUIRED if k not in manifest]
-    if missing:
-        raise ModelError(f"{path / 'manifest.json'} lacks {', '.join(missing)}")
-    if manifest["format_version"] != FORMAT_VERSION:
-        raise ModelError(
-            f"{path} has manifest format_version {manifest['format_version']!r}; "
-            f"this agentnet reads version {FORMAT_VERSION}. Re-export the model."
-        )
+    if bad := check(manifest):  # the export format's own rules (agentnet.manifest), as the writer checks them
+        raise ModelError(f"{path / 'manifest.json'}: {'; '.join(bad)}")
     w = manifest["width"]
-    if isinstance(w, bool) or not isinstance(w, int) or not 0 <= w <= 7:
-        raise ModelError(f"{path / 'manifest.json'}: width must be an integer 0..7, got {w!r}")
-    if manifest["bits"] != 8:
-        raise ModelError(f"{path / 'manifest.json'}: only 8-bit messages are supported, got {manifest['bits']!r}")
-    if manifest["fov"] not in (360, 180):
-        raise ModelError(f"{path / 'manifest.json'}: fov must be 360 or 180, got {manifest['fov']!r}")
-    if not isinstance(manifest.get("relay", False), bool):
-        raise ModelError(f"{path / 'manifest.json'}: relay must be true or false, got {manifest['relay']!r}")
     if width is not None and width != w:
         raise ModelError(f"width mismatch: {path} was trained with width {w}, but {width} was requested")
     mods = {}

@@ -9,18 +9,22 @@ checked before anything starts (numpy at most).
 from __future__ import annotations
 
 import typing
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 from agentnet import wire
+from agentnet.link import resolve
+from sim import settings
 from sim.game import DT, MAX_TIME
+from sim.link import TICK_MS, LinkSpec
+from sim.observe import FOVS
+from sim.settings import option
 
 MODES = ("lockstep", "realtime")
-
-
-def option(default, help: str, **rule):
-    """A setting: its default, its help text and the rule `problems` holds it to: choices=, min= and max=
-    (inclusive), gt= (strict)."""
-    return field(default=default, metadata={"help": help, **rule})
+# A max_age of 0 with a latency reads no delayed message at all, and nothing would say so: left unset, it is
+# the ticks the worst-case delay takes, so every message the link delivers can be read when it arrives.
+MAX_AGE_HELP = ("the oldest teammate message an agent reads, in ticks (its freshest that has arrived). Default "
+                "(auto): the ticks the link's worst-case delay takes, latency + jitter (+ reorder-ms), so every "
+                "delivered message can be read; 0 reads only this tick's messages")
 
 
 @dataclass(kw_only=True)
@@ -30,8 +34,8 @@ class Play:
     seed: int = option(0, "game seed (game i of size n under seed S; the links' seed too, unless link_seed)",
                        min=0)
     first_index: int = option(0, "index of the first game", min=0)
-    fov: int | None = option(None, "observation field of view: 360 or 180 (a scenario's default: the model's)",
-                             choices=(360, 180))
+    fov: int | None = option(None, "observation field of view, degrees: 360 or 180 (default: the model's)",
+                             choices=FOVS)
     mode: str = option("lockstep", "lockstep (wait for every live agent) or realtime (step at rate_hz)",
                        choices=MODES)
     rate_hz: float = option(100.0, "realtime: steps per second", gt=0)
@@ -41,9 +45,8 @@ class Play:
     # that break reproducibility.
     comm_deadline_ms: float = option(500.0, "how long agents wait for their teammates' messages", gt=0)
     act_deadline_ms: float = option(2000.0, "lockstep: how long the simulator waits for actions", gt=0)
-    max_age: int = option(0, "the oldest teammate message an agent reads, in ticks (its freshest that has arrived)",
-                          min=0)
-    tick_ms: float = option(20.0, "lockstep: what one tick stands for, in ms; a message the link delays by L ms "
+    max_age: int | None = option(None, MAX_AGE_HELP, min=0)
+    tick_ms: float = option(TICK_MS, "lockstep: what one tick stands for, in ms; a message the link delays by L ms "
                             "is read at the first tick at or after L", gt=0)
     max_steps: int = option(int(round(MAX_TIME / DT)), f"a game's time limit, in steps of dt = {DT}", min=1)
 
@@ -62,20 +65,19 @@ def types() -> dict[str, tuple[type, ...]]:
 
 def problems(values: dict) -> list[str]:
     """What is wrong with the given Play values (names as the fields), one line each."""
-    out = []
-    for f in fields(Play):
-        if f.name not in values or values[f.name] is None:
-            continue
-        v, r = values[f.name], f.metadata
-        if "choices" in r and v not in r["choices"]:
-            out.append(f"{f.name} must be {' or '.join(map(str, r['choices']))}, got {v!r}")
-        elif "min" in r and "max" in r and not r["min"] <= v <= r["max"]:
-            out.append(f"{f.name} must be in {r['min']}..{r['max']}, got {v}")
-        elif "min" in r and "max" not in r and v < r["min"]:
-            out.append(f"{f.name} must be >= {r['min']}, got {v}")
-        elif "gt" in r and not v > r["gt"]:
-            out.append(f"{f.name} must be > {r['gt']}, got {v}")
-    return out
+    return settings.problems(values, Play)
+
+
+def tick_of(play: Play) -> float:
+    """What one tick lasts, in ms: tick_ms in lockstep, a step of rate_hz in realtime."""
+    return play.tick_ms if play.mode == "lockstep" else 1000.0 / play.rate_hz
+
+
+def played_age(play: Play, link: dict, rules: list[dict]) -> int:
+    """max_age as a simulator run plays it, with its default link `link` and per-link rules `rules`
+    (agentnet.link rule tables): auto (None) reads the slowest of them (LinkSpec.read_age)."""
+    base = LinkSpec.from_dict(link)
+    return max(s.read_age(play.max_age, tick_of(play)) for s in [base] + [resolve(base, [r], 0, 0) for r in rules])
 
 
 def play_of(obj) -> dict:

@@ -29,7 +29,7 @@ import numpy as np
 import zenoh
 
 from agentnet import wire
-from agentnet.settings import Play, play_of, problems
+from agentnet.settings import Play, play_of, played_age, problems
 from sim.game import DT, initial_states, step
 from sim.observe import check_fov, observe
 from sim.radio import BIN, BINS, RadioSpec
@@ -201,7 +201,8 @@ class SimService:
         c = self.cfg
         self.need_state = False
         self.ctl_seq = self._ctl("state", run=self.run_id, mode=c.mode, comm_deadline_ms=c.comm_deadline_ms,
-                                 max_age=c.max_age, tick_ms=c.tick_ms, link=self.link, links=self.links,
+                                 max_age=played_age(c, self.link, self.links),  # auto: reads the slowest link
+                                 tick_ms=c.tick_ms, link=self.link, links=self.links,
                                  link_seed=c.seed if c.link_seed is None else c.link_seed,
                                  game_start=self.game_start, radio=c.radio, record=self.bag is not None)
 

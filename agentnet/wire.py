@@ -32,16 +32,16 @@ from typing import NamedTuple
 
 import msgpack
 
+from agentnet.manifest import ACTIONS, MAX_WIDTH  # the export format's: a message is what psi says
+
 WIRE_VERSION = 2  # 2: roster and peers as bytes, ids up to 255; 1: as 64-bit integers, ids up to 63
 MAX_AGENTS = 256
-MAX_WIDTH = 7
 MAX_INTRUDERS = 256
 MAX_MASK_BYTES = MAX_AGENTS // 8
 MAX_MSG_BYTES = 32  # a msg/<id> payload: w + a few bytes of framing
 MAX_OBS_BYTES = 64 + MAX_MASK_BYTES + 8 * (MAX_INTRUDERS + 1) + 4 * MAX_AGENTS
 MAX_ACT_BYTES = 8192  # reports carry a small stats map; a recorded run's actions carry their link decisions
 MAX_CTL_BYTES = 65536
-ACTIONS = (-1, 0, 1)
 
 _TEAM = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 
@@ -258,8 +258,10 @@ class Rec(NamedTuple):
     decisions: list[int]
 
 
-INBOX = {-1: "not awaited", 0: "read", 1: "read, older tick", 2: "dropped by the link", 3: "late",
-         4: "out of radio range", 5: "missed: nothing by the deadline"}
+# Rec.inbox: what became of each sender's message of the tick an agent acted on (agentnet.agent sets them).
+NOT_AWAITED, READ, READ_OLDER, DROPPED, LATE, RADIO, MISSED = range(-1, 6)
+INBOX = {NOT_AWAITED: "not awaited", READ: "read", READ_OLDER: "read, older tick", DROPPED: "dropped by the link",
+         LATE: "late", RADIO: "out of radio range", MISSED: "missed: nothing by the deadline"}
 DECISION_FIELDS = ("sender", "tick", "copies", "delay_us", "delay2_us")
 MAX_DECISIONS = 200  # per record; more wait for the next one
 

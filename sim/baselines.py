@@ -10,9 +10,7 @@ import numpy as np
 
 from sim.expert import expert_actions
 from sim.observe import Observation
-from sim.oneonone import EPS, chase, heading, solve
-
-HOLD_TOL = 0.005
+from sim.oneonone import EPS, HOLD_TOL, chase, heading, solve
 
 
 def greedy(obs: Observation, eps: float = EPS) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.oneonone import EPS, chase, heading, pair_values
+from sim.oneonone import EPS, HOLD_TOL, chase, heading, pair_values
 
 CHUNK = 2048  # states per lock-step batch: bigger batches fall out of cache, smaller ones pay numpy's per-call cost
 
@@ -236,7 +236,7 @@ def assign(defender_angles, intruder_xy, defender_mask=None, intruder_mask=None,
 
 def expert_actions(
     defender_angles, intruder_xy, defender_mask=None, intruder_mask=None,
-    eps: float = EPS, hold_tol: float = 0.005, checked: bool = True,
+    eps: float = EPS, hold_tol: float = HOLD_TOL, checked: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Expert actions (..., N) in {-1, 0, +1} and the employed mask (..., N).
 

@@ -25,43 +25,58 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from sim.settings import option, problems
+
 LOSS_MODELS = ("independent", "gilbert")
+MAX_DELAY_MS = 60_000.0  # a delay beyond a minute is a typo, not a link
+TICK_MS = 20.0  # what one lockstep tick stands for by default: 50 Hz
 
 
 @dataclass(frozen=True)
 class LinkSpec:
-    drop: float = 0.0  # long-run probability that a message is lost
-    loss: str = "independent"  # or "gilbert"
-    burst: float = 1.0  # gilbert: mean loss-burst length, in messages
-    latency_ms: float = 0.0
-    jitter_ms: float = 0.0  # delay is uniform in latency +- jitter (never below 0)
-    duplicate: float = 0.0  # probability of a second copy
-    reorder: float = 0.0  # probability that a message is held back by reorder_ms
-    reorder_ms: float = 20.0
+    """What every link of a run does to a message. Each field's default, help text and limits are declared
+    here once: every command's link options, the scenario files' [link] tables and validate() read them."""
+
+    drop: float = option(0.0, "probability that a teammate's message is lost, per receiver (the long-run rate)",
+                         min=0.0, max=1.0)
+    loss: str = option("independent", "loss model: independent, or gilbert (losses come in bursts)",
+                       choices=LOSS_MODELS)
+    burst: float = option(1.0, "gilbert: mean length of a loss burst", min=1.0, unit=" messages")
+    latency_ms: float = option(0.0, "message delay, ms (in lockstep it counts in ticks of tick_ms)",
+                               min=0.0, max=MAX_DELAY_MS, unit=" ms")
+    jitter_ms: float = option(0.0, "the delay is uniform in latency +- jitter, ms (never below 0)",
+                              min=0.0, max=MAX_DELAY_MS, unit=" ms")
+    duplicate: float = option(0.0, "probability that a message arrives twice", min=0.0, max=1.0)
+    reorder: float = option(0.0, "probability that a message is held back by reorder_ms, so later ones "
+                            "overtake it", min=0.0, max=1.0)
+    reorder_ms: float = option(20.0, "how long a reordered message is held back, ms", min=0.0, max=MAX_DELAY_MS,
+                               unit=" ms")
 
     def validate(self, where: str = "link") -> LinkSpec:
-        """Raise ValueError naming the field (`where`.field) for a bad value."""
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "loss":
-                if v not in LOSS_MODELS:
-                    raise ValueError(f"{where}.loss must be one of {', '.join(LOSS_MODELS)}, got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-                raise ValueError(f"{where}.{f.name} must be a number, got {v!r}")
-        for name in ("drop", "duplicate", "reorder"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{where}.{name} must be in [0, 1], got {getattr(self, name)!r}")
-        for name in ("latency_ms", "jitter_ms", "reorder_ms"):
-            if not 0.0 <= getattr(self, name) <= 60_000:
-                raise ValueError(f"{where}.{name} must be in [0, 60000] ms, got {getattr(self, name)!r}")
-        if self.burst < 1.0:
-            raise ValueError(f"{where}.burst must be >= 1 message, got {self.burst!r}")
+        """Raise ValueError naming the field (`where`.field) for a value outside its declared rule."""
+        bad = problems(self, name=lambda f: f"{where}.{f}")
+        if bad:
+            raise ValueError("; ".join(bad))
         if self.loss == "gilbert" and self.drop < 1.0 and self.drop / (1.0 - self.drop) > self.burst:
             need = self.drop / (1.0 - self.drop)
             raise ValueError(f"{where}.burst must be >= drop/(1-drop) = {need:.3g} for gilbert loss at "
                              f"drop {self.drop}, got {self.burst!r}")
         return self
+
+    @property
+    def worst_delay_ms(self) -> float:
+        """The longest a delivered message can take: latency + jitter, + reorder_ms when it reorders."""
+        return self.latency_ms + self.jitter_ms + (self.reorder_ms if self.reorder else 0.0)
+
+    def reach_ticks(self, tick_ms: float) -> int:
+        """The ticks the worst-case delay takes (ticks_of): the max_age at which every delivered message can
+        still be read when it arrives."""
+        return int(ticks_of(self.worst_delay_ms / 1000.0, tick_ms))
+
+    def read_age(self, max_age: int | None, tick_ms: float) -> int:
+        """max_age as a run on this link plays it: the one given, or for None (auto) reach_ticks. A max_age
+        below the delay reads no delayed message at all; auto is the default wherever max_age is a setting."""
+        return self.reach_ticks(tick_ms) if max_age is None else max_age
 
     @property
     def instant(self) -> bool:

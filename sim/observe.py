@@ -38,7 +38,7 @@ class Observation:
 
 def check_fov(fov: int) -> int:
     if fov not in FOVS:
-        raise ValueError(f"fov must be 360 or 180, got {fov!r}")
+        raise ValueError(f"fov must be {' or '.join(map(str, FOVS))}, got {fov!r}")
     return int(fov)
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 EPS = 0.1  # capture radius
+HOLD_TOL = 0.005  # chase: the arc (rad) to its heading within which a defender holds (expert, baselines, labels)
 _UNREACHABLE = np.array([0.0, -np.inf])  # indexed by "unreachable": a mask applied without np.where
 
 

@@ -11,11 +11,10 @@ from sim.expert import expert_actions
 from sim.game import DT, MAX_TIME, State, initial_states, step
 from sim.link import Freshest, LinkSpec, TeamLinks
 from sim.observe import Observation, check_fov, observe
-from sim.oneonone import EPS
+from sim.oneonone import EPS, HOLD_TOL
 from sim.radio import RadioSpec, TeamRadio
 
 Policy = Callable[[Observation], np.ndarray]  # team observations -> actions (B, N)
-HOLD_TOL = 0.005
 
 
 @dataclass

@@ -15,8 +15,7 @@ import torch
 
 from sim.expert import expert_actions
 from sim.observe import observe
-
-HOLD_TOL = 0.005
+from sim.oneonone import HOLD_TOL
 
 
 @dataclass

@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
-from trainer.model import ACTIONS, LEVELS, BiGRU, Config, TeamNet, bearing_order
+from agentnet.manifest import build
+from trainer.model import BiGRU, Config, TeamNet, bearing_order
 
-FORMAT_VERSION = 1
 FEW = 64  # agents per call up to which FewGRU steps by hand; above, nn.GRU is faster
 
 
@@ -154,21 +154,7 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
     torch.jit.script(psi_of(net)).save(str(out / "psi.pt"))
     torch.jit.script(Mu(net)).save(str(out / "mu.pt"))
     cfg: Config = net.cfg
-    manifest = {
-        "format_version": FORMAT_VERSION,
-        "arch": cfg.arch,
-        "width": cfg.width,
-        "bits": 8,
-        "fov": cfg.fov,
-        "comm_dropout": cfg.comm_dropout,
-        "relay": cfg.relay,
-        "actions": {"index_to_action": list(ACTIONS),
-                    "meaning": {"-1": "clockwise", "0": "hold", "1": "counter-clockwise"}},
-        "message": {"levels": LEVELS + 1, "decode": "value = byte / 255",
-                    "mu_msgs": "all messages received this step, the agent's own included"},
-        "network": cfg.to_dict(),
-    }
-    manifest.update(extra or {})
+    manifest = build(cfg.arch, cfg.width, cfg.fov, cfg.comm_dropout, cfg.relay, cfg.to_dict(), extra)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return out
 

@@ -28,14 +28,15 @@ F = feat, d = scan_dim.
 
 from __future__ import annotations
 
-import operator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
 import torch
 import torch.nn as nn
 
-ACTIONS = (-1, 0, 1)  # logit index -> action: clockwise, hold, counter-clockwise
-LEVELS = 255  # 8 bits: message value v in [0, 1] travels as round(v * 255)
+from agentnet.manifest import LEVELS, MAX_WIDTH
+from sim.observe import FOVS
+from sim.settings import flag, option, problems
+
 ARCHS = ("scan", "deepsets")
 
 # What older manifests and checkpoints hold. Options removed from the code (last in commit a30951c) are read
@@ -46,12 +47,6 @@ REMOVED = {"scan_core": "bigru", "scan_context": 0, "scan_stride": 1, "msg_norm"
 PREDATES = {"arch": "deepsets", "scan_dim": 64, "scan_layers": 1, "bearing_loss": 0.0}
 
 
-def option(default, help: str, **rule):
-    """A setting: its default, its --help text, and the rule problems() holds it to: choices=, min= and
-    max= (inclusive), gt= and lt= (strict)."""
-    return field(default=default, metadata={"help": help, **rule})
-
-
 @dataclass
 class Config:
     """The network's settings (trainer.train.TrainConfig adds the training recipe's). The defaults are the
@@ -59,8 +54,9 @@ class Config:
 
     arch: str = option("scan", "scan: the items in bearing order through a bidirectional GRU (the shipped "
                        "network); deepsets: the paper's network, one sum over the received messages.", choices=ARCHS)
-    fov: int = option(360, "Field of view in degrees: 360 or 180.", choices=(360, 180))
-    width: int = option(1, "Message width w, bytes per message: 0..7 (0: no communication).", min=0, max=7)
+    fov: int = option(360, "Field of view in degrees: 360 or 180.", choices=FOVS)
+    width: int = option(1, f"Message width w, bytes per message: 0..{MAX_WIDTH} (0: no communication).", min=0,
+                        max=MAX_WIDTH)
     comm_dropout: float = option(0.0, "Drop each received teammate message with this probability in training, "
                                  "as a lossy link would.", min=0.0, lt=1.0)
     hidden: int = option(128, "Hidden layer size of every module.", min=1)
@@ -93,16 +89,7 @@ class Config:
 
     def problems(self) -> list[str]:
         """Every setting outside its declared rule, named as its command-line option."""
-        out = []
-        for f in fields(self):
-            v, rule, flag = getattr(self, f.name), f.metadata, "--" + f.name.replace("_", "-")
-            if "choices" in rule and v not in rule["choices"]:
-                out.append(f"{flag} must be one of {', '.join(map(str, rule['choices']))}, got {v!r}")
-            for key, ok, say in (("min", operator.ge, ">="), ("max", operator.le, "<="), ("gt", operator.gt, ">"),
-                                 ("lt", operator.lt, "<")):
-                if key in rule and not ok(v, rule[key]):
-                    out.append(f"{flag} must be {say} {rule[key]}, got {v}")
-        return out
+        return problems(self, name=flag)
 
 
 def mlp(n_in: int, hidden: int, n_out: int, layers: int) -> nn.Sequential:
@@ -262,7 +249,7 @@ class TeamNet(nn.Module):
         rho = self.perceive(own, intr, intr_mask)[0]
         if hasattr(self, "sigma_r"):  # resolved when TorchScript compiles
             rho = torch.cat([rho, self.relayed(own, vals, heard)], -1)
-        return torch.round(self.message(rho) * 255.0).to(torch.uint8)  # LEVELS
+        return torch.round(self.message(rho) * 255.0).to(torch.uint8)  # LEVELS: TorchScript reads no imported constant
 
     def mu(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor, vals: torch.Tensor,
            heard: torch.Tensor) -> torch.Tensor:
