@@ -399,7 +399,7 @@ def test_train_command_stops_resumes_and_refuses_another_config(tmp_path):
     assert other.exit_code == 2
     assert "different configuration" in other.output and "--hidden 8 there, 16 here" in other.output
     bad = run.invoke(app, ["train", *CLI_TINY, "--out", str(tmp_path / "bad"), "--width", "9"])
-    assert bad.exit_code == 2 and "--width must be <= 7, got 9" in bad.output
+    assert bad.exit_code == 2 and "--width must be in [0, 7], got 9" in bad.output
 
 
 def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
