@@ -1,8 +1,9 @@
 """`agentnet launch`: the simulator and the agent processes of one scenario, faults on schedule.
 
-Topology: the launcher starts a zenoh router (`agentnet router`, its own process) on a free
-tcp/127.0.0.1 port; the simulator (a session in this process) and every agent connect to it as
-clients. Nothing depends on scouting, each agent sends a message once (the router fans it out, in
+Topology: the launcher starts a zenoh router (`agentnet router`, its own process) listening on
+tcp/127.0.0.1:0, and reads the port it got from the router process's own socket (no port is probed and freed
+first, which another process could take in between); the simulator (a session in this process) and every
+agent connect to it as clients. Nothing depends on scouting, each agent sends a message once (the router fans it out, in
 Rust), and a monitor that connects to a --listen endpoint of the router sees the whole team. The
 user's --connect endpoints and zenoh config file go to the router, so it can bridge to other
 machines (docs/runtime.md).
@@ -35,7 +36,7 @@ from pathlib import Path
 from agentnet.model import load_model
 from agentnet.scenario import Fault, Scenario, partition_rules
 from agentnet.settings import play_of
-from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session, wait_listening
+from agentnet.zconf import ZenohOptions, bound_endpoints, open_session
 
 log = logging.getLogger("agentnet.launch")
 ROUTER_START_S = 20.0
@@ -236,22 +237,15 @@ def tail(path: Path, lines: int = 5) -> str:
     return "\n".join("  " + t for t in text) or "  (empty log)"
 
 
-def router_endpoint(avoid: list[str]) -> str:
-    """A free tcp endpoint for the launcher's router, on none of the ports it must also listen on: a caller
-    that picked its monitor endpoint the same way may hold a port the OS hands out again."""
-    taken = {e.rsplit(":", 1)[-1] for e in avoid}
-    while (ep := free_tcp_endpoint()).rsplit(":", 1)[1] in taken:
-        pass
-    return ep
-
-
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
-           on_start=None, secure: Path | None = None, bags: Path | None = None) -> dict:
+           on_start=None, secure: Path | None = None, bags: Path | None = None, on_listen=None) -> dict:
     """Run a scenario to the end and return its report: the results dict of docs/design.md, section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
-    `on_start(team, logs)` is called once the router is up. `secure`: a folder made by `agentnet secure
-    init`: every link is TLS with the role's certificate and password, and the router enforces the ACL.
+    `on_start(team, logs)` is called once the router is up, after `on_listen(endpoints)`: the endpoints the router
+    listens on (its own first, then zopts.listen and `monitor`, in order), each port 0 replaced by the port it got.
+    `secure`: a folder made by `agentnet secure init`: every link is TLS with the role's certificate and password,
+    and the router enforces the ACL.
     `bags`: record each run as a rosbag2 there (agentnet/record.py): `bags` itself for one run, bags/<field>-<value>
     for each point of a sweep."""
     from agentnet.simulator import SimConfig, SimService
@@ -262,7 +256,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         prepare_bags(Path(bags), one=sc.sweep_field is None)
     fov = sc.fov or model.fov
     team = sc.team or f"{sc.name}-{os.getpid()}"
-    own_ep = router_endpoint(list(zopts.listen) + list(monitor or []))
+    own_ep = "tcp/127.0.0.1:0"  # the router binds a free port itself; read back once it listens
     conf = {"router": zopts.config_file, "simulator": zopts.config_file}
     agent_conf: dict[int, str] = {}
     if secure is not None:
@@ -271,17 +265,15 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
         own_ep = "tls/" + own_ep[4:]
     logs = Path(logs or tempfile.mkdtemp(prefix=f"agentnet-{sc.name}-"))
     logs.mkdir(parents=True, exist_ok=True)
-    # The simulator and the agents are clients of the launcher's router; the user's endpoints and config
-    # file go to the router (to reach other machines) and the config file to every session.
-    client = ZenohOptions(connect=[own_ep], config_file=conf["simulator"], mode="client", multicast=False)
+    extra = list(zopts.listen) + list(monitor or [])
     router_cmd = [sys.executable, "-m", "agentnet.cli", "router", "--listen", own_ep, "--parent-pid", str(os.getpid()),
-                  *[a for e in list(zopts.listen) + list(monitor or []) for a in ("--listen", e)],
+                  *[a for e in extra for a in ("--listen", e)],
                   *[a for e in zopts.connect for a in ("--connect", e)],
                   *(["--zenoh-config", conf["router"]] if conf["router"] else [])]
     # For this launch only: a caller's later processes (a test's, a script's) must get zenoh's own default.
     runtime_was = os.environ.get("ZENOH_RUNTIME")
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # this process's zenoh, if not started yet, and children
-    procs = AgentProcs(sc.model, team, client, logs, log_level, sc.processes, agent_conf)
+    procs = AgentProcs(sc.model, team, None, logs, log_level, sc.processes, agent_conf)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -296,13 +288,24 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     runs = []
     rss: dict[str, float] = {}  # the largest resident memory seen at a game's end, per kind of process
     finished = False
+    eps: list[str] = []
     try:
         procs.start_router(router_cmd)
-        if not wait_listening(own_ep, ROUTER_START_S, alive=lambda: procs.router.poll() is None):
+        eps = bound_endpoints([own_ep, *extra], procs.router.pid, ROUTER_START_S,
+                              alive=lambda: procs.router.poll() is None)
+        if eps is None:
             code = procs.router.poll()
             why = f"exited with code {code}" if code is not None else f"did not listen within {ROUTER_START_S} s"
-            raise RuntimeError(f"the launcher's zenoh router on {own_ep} {why}; see {logs / 'router.log'}:\n"
-                               + tail(logs / "router.log"))
+            raise RuntimeError(f"the launcher's zenoh router on {', '.join([own_ep, *extra])} {why}; see "
+                               f"{logs / 'router.log'}:\n" + tail(logs / "router.log"))
+        own_ep = eps[0]
+        log.info("router listening on %s", ", ".join(eps))
+        # The simulator and the agents are clients of the launcher's router; the user's endpoints and config
+        # file go to the router (to reach other machines) and the config file to every session.
+        client = ZenohOptions(connect=[own_ep], config_file=conf["simulator"], mode="client", multicast=False)
+        procs.zopts = client
+        if on_listen is not None:
+            on_listen(eps)
         if on_start is not None:
             on_start(team, logs)
         with open_session(client) as z:

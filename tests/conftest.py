@@ -10,6 +10,31 @@ from pathlib import Path
 
 import pytest
 
+# The repository: tests read models/ and docs/ through it, whatever folder pytest runs from.
+REPO = Path(__file__).resolve().parents[1]
+
+
+def listening_session(**kw):
+    """A zenoh session of this process listening on tcp/127.0.0.1:0, and the endpoint it really got, read from
+    the session's own admin space: no port is probed and freed first, so no other socket can take it in between.
+    `kw`: more ZenohOptions (connect, mode, ...)."""
+    import json
+
+    import zenoh
+
+    from agentnet.zconf import ZenohOptions, make_config
+
+    conf = make_config(ZenohOptions(listen=["tcp/127.0.0.1:0"], multicast=False, **kw))
+    conf.insert_json5("adminspace/enabled", "true")  # read-only (zenoh's default permissions): its locators
+    z = zenoh.open(conf)
+    try:
+        (reply,) = list(z.get(f"@/{z.zid()}/*"))
+        (ep,) = json.loads(reply.ok.payload.to_bytes())["locators"]
+    except BaseException:
+        z.close()
+        raise
+    return z, ep
+
 
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory) -> Path:

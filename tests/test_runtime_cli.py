@@ -13,12 +13,13 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+from conftest import listening_session
 
 from agentnet import wire
 from agentnet.launcher import launch
 from agentnet.model import load_model
 from agentnet.scenario import parse
-from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+from agentnet.zconf import ZenohOptions, open_session
 from trainer.evaluate import evaluate, team_policy
 
 CLI = [sys.executable, "-m", "agentnet.cli"]
@@ -65,21 +66,20 @@ def test_realtime_publishes_every_tick_on_schedule_and_counts_holds(tiny_model, 
     tick. The simulator publishes every tick to every defender in play anyway, no faster than the rate, and
     counts every missing action as a hold."""
     rate, n = 50.0, 3
-    ep = free_tcp_endpoint()
     seen: dict[int, set[int]] = defaultdict(set)
     held = []
 
-    def watch(team_name, logs):  # the router is up; no agent is started yet, so no tick has gone out
-        z = open_session(ZenohOptions(connect=[ep], multicast=False))
-        k = wire.Keys(team_name)
+    def watch(eps):  # the router is up; no agent is started yet, so no tick has gone out
+        z = open_session(ZenohOptions(connect=[eps[1]], multicast=False))  # the monitor endpoint, its real port
+        k = wire.Keys(team)
         sub = z.declare_subscriber(k.obs("*"), lambda s: seen[wire.unpack_obs(s.payload.to_bytes()).tick].add(
             wire.parse_id(str(s.key_expr))))
         held.append((sub, z))
 
     try:
         rep = launch(scenario(tiny_model, team, n=n, games=2, seed=6, mode="realtime", rate_hz=rate, max_steps=40,
-                              comm_deadline_ms=1000, link={"latency_ms": 80.0}), monitor=[ep], record=True,
-                     logs=tmp_path / "logs", on_start=watch)
+                              comm_deadline_ms=1000, link={"latency_ms": 80.0}), monitor=["tcp/127.0.0.1:0"],
+                     record=True, logs=tmp_path / "logs", on_listen=watch)
     finally:
         for sub, z in held:
             sub.undeclare()
@@ -128,25 +128,25 @@ LINE = re.compile(r"^\s*[\d.]+ (\w+)(?:/(\d+))?\s+(.*)$")
 
 
 def test_monitor_sees_a_live_launch(tiny_model, team, tmp_path):
-    ep = free_tcp_endpoint()
-    mon, lines = [], []
+    mon, lines, readers = [], [], []
 
-    def start_monitor(team_name, logs):  # the router listens on ep now
-        p = subprocess.Popen(CLI + ["monitor", "--team", team_name, "--connect", ep, "--no-multicast", "--duration",
+    def start_monitor(eps):  # the router listens on the monitor endpoint now, on the port it got
+        p = subprocess.Popen(CLI + ["monitor", "--team", team, "--connect", eps[1], "--no-multicast", "--duration",
                                     "100"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         mon.append(p)
-        threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
+        readers.append(threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True))
+        readers[0].start()
 
     try:
-        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=1), monitor=[ep], logs=tmp_path / "logs",
-                     on_start=start_monitor)
+        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=1), monitor=["tcp/127.0.0.1:0"],
+                     logs=tmp_path / "logs", on_listen=start_monitor)
         deadline = time.monotonic() + 30  # it prints behind the team: wait for the agents' leaves at the end
         while sum(" leave" in ln for ln in list(lines)) < 3 and time.monotonic() < deadline:
             time.sleep(0.1)
         mon[0].send_signal(signal.SIGINT)
         mon[0].wait(30)
         err = mon[0].stderr.read()
-        time.sleep(0.2)  # the reader thread takes the last lines
+        readers[0].join(30)  # it has taken the last lines when it meets the end of the monitor's output
         out = "".join(lines)
     finally:
         for p in mon:
@@ -233,8 +233,7 @@ def test_an_agent_of_wire_version_1_is_named_not_waited_for(team):
     stops at once with an error that says so (exit code 1), instead of waiting out --start-timeout."""
     import msgpack
 
-    ep = free_tcp_endpoint()
-    z = open_session(ZenohOptions(listen=[ep], multicast=False))
+    z, ep = listening_session()
     k = wire.Keys(team)
     token = z.liveliness().declare_token(k.alive(0))
     stop = threading.Event()
@@ -246,10 +245,10 @@ def test_an_agent_of_wire_version_1_is_named_not_waited_for(team):
     t = threading.Thread(target=old_agent)
     t.start()
     try:
-        t0 = time.monotonic()
+        # A start timeout far past the run's own limit: a simulator that waited it out would fail the test by
+        # that limit, whatever the machine's speed, and the error must name the old agent, not a timeout.
         p = subprocess.run([*CLI, "sim", "--n", "1", "--team", team, "--connect", ep, "--no-multicast",
-                            "--start-timeout", "60"], capture_output=True, text=True, timeout=50)
-        took = time.monotonic() - t0
+                            "--start-timeout", "3600"], capture_output=True, text=True, timeout=110)
     finally:
         stop.set()
         t.join()
@@ -257,4 +256,3 @@ def test_an_agent_of_wire_version_1_is_named_not_waited_for(team):
         z.close()
     assert p.returncode == 1, p.stderr
     assert "wire version 1" in p.stderr and f"agentnet/{team}/act/0" in p.stderr
-    assert took < 30  # not the 60 s start timeout

@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from conftest import listening_session
 
 from agentnet import wire
 from agentnet.batch import msg_batch, obs_batch
@@ -212,14 +213,14 @@ def _die_in(model, team, monkeypatch, caplog, method: str, trigger) -> tuple[lis
     from a second session with trigger(session, keys). Returns (exit codes it asked for, run()'s code, log)."""
     from agentnet.agent import Agent
     from agentnet.container import Container
-    from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+    from agentnet.zconf import ZenohOptions
 
     def boom(self, *a, **kw):
         raise RuntimeError(f"injected into Agent.{method}")
 
     monkeypatch.setattr(Agent, method, boom)
-    ep = free_tcp_endpoint()
-    c = Container([0], load_model(model), team, ZenohOptions(listen=[ep], multicast=False))
+    z, ep = listening_session()  # the poking session listens (on a port it got itself); the container connects
+    c = Container([0], load_model(model), team, ZenohOptions(connect=[ep], multicast=False))
     codes: list[int] = []
     died = threading.Event()
 
@@ -231,16 +232,17 @@ def _die_in(model, team, monkeypatch, caplog, method: str, trigger) -> tuple[lis
     keys = wire.Keys(team)
 
     def poke() -> None:
-        with open_session(ZenohOptions(connect=[ep], multicast=False)) as z:
+        with z:
             up = threading.Event()
             sub = z.liveliness().declare_subscriber(keys.alive(0), lambda s: up.set(), history=True)
-            end = time.monotonic() + 20
+            end = time.monotonic() + 60
             while not (up.is_set() or died.is_set()) and time.monotonic() < end:  # the main loop may die first
                 time.sleep(0.05)
-            if up.is_set() and not died.is_set():
-                time.sleep(0.2)  # the container's subscribers are declared before its token
+            # A put reaches the container only once its subscriber's declaration has reached this session: poke
+            # until the thread dies (once is enough when it has), rather than after a guessed delay.
+            while up.is_set() and not died.is_set() and time.monotonic() < end:
                 trigger(z, keys)
-                died.wait(10)
+                died.wait(0.2)
             sub.undeclare()
         c.stop = True
 

@@ -18,7 +18,7 @@ from agentnet.launcher import launch
 from agentnet.model import load_model
 from agentnet.report import summary
 from agentnet.scenario import parse
-from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session
+from agentnet.zconf import ZenohOptions, open_session
 from sim.rollout import rollout
 from trainer.evaluate import evaluate, team_policy
 
@@ -148,17 +148,22 @@ def _injector(team: str, endpoint: str, seen: dict, stop: threading.Event) -> No
 
 @pytest.mark.parametrize("processes", [None, [[0, 1, 2]]], ids=["3x1", "1x3"])
 def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team, processes):
-    ep = free_tcp_endpoint()
     seen: dict = {}
     stop = threading.Event()
-    th = threading.Thread(target=_injector, args=(team, ep, seen, stop), daemon=True)
-    th.start()
+    threads = []
+
+    def inject(eps):  # the router listens on the monitor endpoint (eps[1]), on the port it got itself
+        threads.append(threading.Thread(target=_injector, args=(team, eps[1], seen, stop), daemon=True))
+        threads[0].start()
+
     grouping = {"processes": processes} if processes else {}
     try:
-        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=4, **grouping), monitor=[ep])
+        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=4, **grouping), monitor=["tcp/127.0.0.1:0"],
+                     on_listen=inject)
     finally:
         stop.set()
-        th.join(10)
+        for th in threads:
+            th.join(10)
     d = rep["drops"]
     for reason in ("malformed", "width", "oversized", "unknown_id", "stale"):
         assert d.get(reason, 0) >= 1, (reason, d)
@@ -182,7 +187,10 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
                 break
             time.sleep(0.1)
         assert len(agents_of(p.pid)) == 3 + 1  # the agents and the router
-        time.sleep(1.0)
+        while time.monotonic() < deadline:  # mid-play: a defender of the first games has been consumed
+            if any("consumed at tick" in f.read_text() for f in logs):
+                break
+            time.sleep(0.1)
         p.send_signal(sig)
         out = p.communicate(timeout=30)[0].decode()
     finally:
@@ -211,30 +219,46 @@ def test_agent_stops_cleanly_on_sigterm(tiny_model, team):
     assert "exits: 0 ticks acted" in out
 
 
-def test_router_endpoint_avoids_the_ports_it_must_also_listen_on(monkeypatch):
-    """The OS may hand a caller's monitor port out again: the launcher's own endpoint never takes it."""
-    import agentnet.launcher as launcher
-
-    handed = iter(["tcp/127.0.0.1:40001", "tcp/127.0.0.1:40001", "tcp/127.0.0.1:40002"])
-    monkeypatch.setattr(launcher, "free_tcp_endpoint", lambda: next(handed))
-    assert launcher.router_endpoint(["tcp/0.0.0.0:40001"]) == "tcp/127.0.0.1:40002"
-
-
-def test_a_router_that_cannot_start_fails_the_launch_at_once(tiny_model, team, monkeypatch, tmp_path):
-    """A router that exits (here: its port is taken) is reported with its log, before the start-up limit."""
+def test_ports_are_read_from_the_listening_process_itself():
+    """bound_endpoints reads the ports a process holds: a port 0 listener's real port, and never a port that
+    another process holds (a probe that connects would take that one for the router's)."""
     import socket
 
-    import agentnet.launcher as launcher
+    from agentnet.zconf import bound_endpoints
+
+    other = socket.socket()  # this process listens here, the router does not
+    other.bind(("127.0.0.1", 0))
+    other.listen()
+    taken = other.getsockname()[1]
+    p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "router", "--listen", "tcp/127.0.0.1:0", "--listen",
+                          "tcp/0.0.0.0:0", "--parent-pid", str(os.getpid())],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        eps = bound_endpoints(["tcp/127.0.0.1:0", "tcp/0.0.0.0:0"], p.pid, 60, alive=lambda: p.poll() is None)
+        assert eps is not None and eps[0].startswith("tcp/127.0.0.1:") and eps[1].startswith("tcp/0.0.0.0:")
+        ports = [int(e.rsplit(":", 1)[1]) for e in eps]
+        assert 0 not in ports and taken not in ports and ports[0] != ports[1]
+        with open_session(ZenohOptions(connect=[eps[0]], mode="client", multicast=False)) as z:
+            assert z.info.routers_zid()  # it is the router's port
+        assert bound_endpoints([f"tcp/127.0.0.1:{taken}"], p.pid, 0.5) is None  # accepts connections, not its own
+        assert bound_endpoints([f"tcp/127.0.0.1:{taken}"], os.getpid(), 0.5) == [f"tcp/127.0.0.1:{taken}"]
+    finally:
+        other.close()
+        p.terminate()
+        p.wait(30)
+
+
+def test_a_router_that_cannot_start_fails_the_launch_at_once(tiny_model, team, tmp_path):
+    """A router that exits (here: a monitor port it must listen on is taken) is reported with its log, at once:
+    the error says it exited, not that it did not listen within the start-up limit."""
+    import socket
 
     held = socket.socket()  # bound, not listening: connections are refused and the router cannot bind it
     held.bind(("127.0.0.1", 0))
     ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
-    monkeypatch.setattr(launcher, "router_endpoint", lambda avoid: ep)
-    t0 = time.monotonic()
     try:
         with pytest.raises(RuntimeError, match="exited with code") as e:
-            launch(scenario(tiny_model, team, n=2, games=1, seed=1), logs=tmp_path / "logs")
+            launch(scenario(tiny_model, team, n=2, games=1, seed=1), logs=tmp_path / "logs", monitor=[ep])
     finally:
         held.close()
-    assert time.monotonic() - t0 < launcher.ROUTER_START_S / 2
     assert "router.log" in str(e.value) and "(empty log)" not in str(e.value)

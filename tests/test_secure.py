@@ -24,7 +24,7 @@ from agentnet import secure, wire
 from agentnet.launcher import launch
 from agentnet.model import load_model
 from agentnet.scenario import parse
-from agentnet.zconf import ZenohOptions, free_tcp_endpoint, open_session, wait_listening
+from agentnet.zconf import ZenohOptions, open_session
 from sim.rollout import rollout
 from trainer.evaluate import team_policy
 
@@ -71,7 +71,7 @@ def try_open(conf: zenoh.Config) -> zenoh.Session | None:
 class Attacks(threading.Thread):
     """Waits for the team to play, then runs every attack; an observer counts what the router lets through."""
 
-    def __init__(self, d: Path, team: str, ep: str):
+    def __init__(self, d: Path, team: str, ep: str):  # ep: the router's monitor endpoint, once it listens there
         super().__init__(daemon=True)
         self.d, self.k, self.ep = d, wire.Keys(team), ep
         self.seen: dict[str, int] = {}
@@ -93,8 +93,6 @@ class Attacks(threading.Thread):
 
     def run(self) -> None:
         try:
-            if not wait_listening(self.ep, 60):
-                raise RuntimeError(f"the launcher's router never listened on {self.ep}")
             with self.role("monitor") as obs:
                 sub = obs.declare_subscriber(self.k.all, self.observe, allowed_origin=zenoh.Locality.REMOTE)
                 end = time.monotonic() + 90
@@ -102,7 +100,9 @@ class Attacks(threading.Thread):
                     time.sleep(0.02)
                 self.attack()
                 before = self.seen.get("obs", 0)
-                time.sleep(0.3)
+                end = time.monotonic() + 60  # the games go on: wait for the next observation, not a guessed time
+                while self.seen.get("obs", 0) == before and time.monotonic() < end and not self.stop.is_set():
+                    time.sleep(0.02)
                 self.result["during_play"] = {"obs_after": self.seen.get("obs", 0) - before}
                 self.stop.wait(60)
                 sub.undeclare()
@@ -165,15 +165,20 @@ def secured(tiny_model, tmp_path_factory):
     team = f"sec{os.getpid()}"
     secure.init(d, team, N)
     weaken(d)
-    ep = "tls/" + free_tcp_endpoint()[4:]
     sc = parse({"model": str(tiny_model), "n": N, "games": GAMES, "seed": SEED}, "secure.toml")
-    att = Attacks(d, team, ep)
-    att.start()
+    atts = []
+
+    def attack(eps):  # the router listens on the monitor endpoint (eps[1]) now, on the port it got itself
+        atts.append(Attacks(d, team, eps[1]))
+        atts[0].start()
+
     try:
-        rep = launch(sc, monitor=[ep], secure=d)
+        rep = launch(sc, monitor=["tls/127.0.0.1:0"], secure=d, on_listen=attack)
     finally:
-        att.stop.set()
-        att.join(30)
+        for att in atts:
+            att.stop.set()
+            att.join(30)
+    (att,) = atts
     if att.error is not None:
         raise att.error
     print("attacks:", json.dumps(att.result), "delivered:", json.dumps(att.marked), "drops:", rep["drops"])
