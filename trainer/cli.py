@@ -187,7 +187,7 @@ def eval_(
 @app.command()
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="Folder for the figures."),
-    results: Path = typer.Option(Path("results"), help="Folder of eval results JSON (from trainer eval --json)."),
+    results: Path = typer.Option(Path("results/docs"), help="Folder of eval results JSON (from trainer eval --json)."),
     models: Path = typer.Option(Path("models"), help="Folder of exported models (for the message and action maps)."),
 ):
     """The paper's figures, from real eval results and models."""
