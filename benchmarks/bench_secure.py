@@ -2,7 +2,7 @@
 user/password, the router's ACL: `agentnet launch --secure`). Prints JSON.
 
     python benchmarks/bench_secure.py                                    # 7 agents, models/fov180-w2, 3 rounds
-    python benchmarks/bench_secure.py --n 5 --games 2 --rounds 5 --json results/bench_secure.json
+    python benchmarks/bench_secure.py --n 5 --games 2 --rounds 5 --json results/benchmarks/bench_secure.json
 
 Each round runs both, in an order that alternates from round to round, so load that drifts during a
 run weighs on both alike. Per mode: steps/s (game steps over the time spent playing), p50/p99 step

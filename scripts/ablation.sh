@@ -8,7 +8,7 @@ common="--arch deepsets --bearing-loss 0 --fov 360 --width 1 --iters 3000 --seed
 run() {  # name, extra training flags
   out=runs/ablation/$1
   [ -f "$out/manifest.json" ] || $T train $common $2 --out "$out" > "runs/ablation-$1.out" 2>&1
-  ev ablation_$1 --model "$out" --sizes 3,6,9,15 --games 100
+  ev docs/ablation_$1 --model "$out" --sizes 3,6,9,15 --games 100
 }
 mkdir -p runs/ablation
 slot; run a-paper    "--no-body-frame --dagger 0 --groups 1 --size-bias 0" &

@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
 for p in 0 0.1 0.3 0.5 0.7 0.9; do
-  ev drop_fov360-w1_$p --model models/fov360-w1 --sizes 3,6,9 --games 100 --drop $p &
-  ev drop_fov360-w1-drop30_$p --model models/fov360-w1-drop30 --sizes 3,6,9 --games 100 --drop $p &
+  ev docs/drop_fov360-w1_$p --model models/fov360-w1 --sizes 3,6,9 --games 100 --drop $p &
+  ev docs/drop_fov360-w1-drop30_$p --model models/fov360-w1-drop30 --sizes 3,6,9 --games 100 --drop $p &
   wait
 done

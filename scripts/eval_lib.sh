@@ -1,5 +1,6 @@
-# Sourced by the evaluation scripts: `ev NAME ARGS...` runs `trainer eval ARGS` on held-out seed 2026
-# into results/NAME.json (console table in results/NAME.txt), skipping results already written.
+# Sourced by the evaluation scripts: `ev PATH ARGS...` runs `trainer eval ARGS` on held-out seed 2026 into
+# results/PATH.json (PATH is docs/NAME or experiments/NAME, results/README.md; console table in results/PATH.txt),
+# skipping results already written.
 T=.venv/bin/trainer
 ev() {  # json name, then trainer eval arguments
   local out=results/$1.json; shift

@@ -26,7 +26,6 @@ One core, about 5 minutes per 4,000 steps for the first three (pairs: about 10).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
@@ -39,6 +38,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from sim.expert import assign
+from sim.report import write_results
 from trainer.data import label, random_states, size_weights
 from trainer.model import Config, TeamNet, intruder_features, mlp, quantize
 
@@ -209,8 +209,8 @@ def main() -> None:
             curve.append({"step": it + 1, "cpu_s": round(time.process_time(), 1),
                           "agreement": dict(zip((3, 6, 9), (round(a, 4) for a in acc), strict=True))})
             if args.json:
-                args.json.write_text(json.dumps({"variant": args.variant, "command": shlex.join(sys.argv),
-                                                 "eval_seed": EVAL_SEED, "curve": curve}, indent=1) + "\n")
+                write_results(args.json, {"variant": args.variant, "command": shlex.join(sys.argv),
+                                          "eval_seed": EVAL_SEED, "curve": curve}, indent=1)
             print(f"{args.variant} step {it + 1} {time.time() - t0:.0f}s agreement n=3/6/9 "
                   + " ".join(f"{a:.3f}" for a in acc), flush=True)
 

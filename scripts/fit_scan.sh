@@ -8,8 +8,8 @@ cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
 core="--scan-layers 2"
 fit() {  # variant, extra flags
-  [ -f "results/fit_$1.json" ] || .venv/bin/python scripts/fit_ceiling.py "$1" --steps 1000 $2 \
-    --json "results/fit_$1.json" > "results/fit_$1.txt"
+  [ -f "results/docs/fit_$1.json" ] || .venv/bin/python scripts/fit_ceiling.py "$1" --steps 1000 $2 \
+    --json "results/docs/fit_$1.json" > "results/docs/fit_$1.txt"
 }
 slot; fit learned "" &
 slot; fit scan-exact "$core" &

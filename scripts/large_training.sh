@@ -5,7 +5,7 @@
 #   large-360: fov360-w1, 900 steps, --max-agents 432: the shipped recipe, inside the 90-minute budget;
 #   large-180: fov180-w2 with the same recipe;
 #   ft30-a:    fov360-w1, 1,200 steps, --max-agents 576: the first try, 47 CPU minutes, over the budget.
-# Candidates are compared on the tuning seed 555 (30 games at n = 30, 10 at n = 60: results/tune_*.json);
+# Candidates are compared on the tuning seed 555 (30 games at n = 30, 10 at n = 60: results/docs/tune_*.json);
 # held-out figures use seed 2026 (scripts/evaluate_shipped.sh). Resumable: training resumes from its
 # checkpoint and results already written are skipped. RUNS (default ~/runs) holds the training runs.
 set -euo pipefail
@@ -21,8 +21,8 @@ print(t['iters'] == t['iters_planned'])" "$out/manifest.json")" = True ] || \
 tune() {  # run name: n = 30 (30 games) and n = 60 (10 games) on the tuning seed
   local n
   for n in 30 60; do
-    [ -f "results/tune_$1_$n.json" ] || .venv/bin/trainer eval --model "$RUNS/$1" --sizes $n \
-      --games $((n == 30 ? 30 : 10)) --seed 555 --json "results/tune_$1_$n.json" > /dev/null
+    [ -f "results/docs/tune_$1_$n.json" ] || .venv/bin/trainer eval --model "$RUNS/$1" --sizes $n \
+      --games $((n == 30 ? 30 : 10)) --seed 555 --json "results/docs/tune_$1_$n.json" > /dev/null
   done
 }
 train large-360 models/fov360-w1 --fov 360 --width 1 --iters 900 --max-agents 432 &
@@ -32,7 +32,7 @@ train ft30-a models/fov360-w1 --fov 360 --width 1 --iters 1200 --max-agents 576
 tune ft30-a
 # Held out (seed 2026): large-180 at n = 9 and 15 (200 games), 30 (50) and 60 (20); large-360 is shipped as
 # models/fov360-w1, and scripts/evaluate_shipped.sh evaluates it.
-E() { local out=results/large-180_$1.json; shift; [ -f "$out" ] || .venv/bin/trainer eval --model "$RUNS/large-180" \
+E() { local out=results/experiments/large-180_$1.json; shift; [ -f "$out" ] || .venv/bin/trainer eval --model "$RUNS/large-180" \
   "$@" --seed 2026 --json "$out" > /dev/null; }
 E 30 --sizes 30 --games 50 &
 E 60 --sizes 60 --games 20 &

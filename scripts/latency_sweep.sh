@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
 for L in 0 20 40 60 100 140 200; do
   for m in models/fov360-w1 models/fov180-w2; do
-    slot; ev "latency_$(basename "$m")_$L" --model "$m" --sizes 9,15 --games 200 --latency-ms "$L" --tick-ms 20 \
+    slot; ev "docs/latency_$(basename "$m")_$L" --model "$m" --sizes 9,15 --games 200 --latency-ms "$L" --tick-ms 20 \
       --max-age 10 &
   done
 done

@@ -7,12 +7,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/eval_lib.sh
-ev radio_greedy --model greedy --sizes 9,15 --games 200
+ev docs/radio_greedy --model greedy --sizes 9,15 --games 200
 for R in 2.0 1.4 1.0 0.7 0.5 0.35; do
   for m in engineered flood models/fov360-w1 models/fov360-w1-radio models/fov360-w2-relay; do
     name=$(basename "$m")
     if [[ $m == models/* && ! -f $m/manifest.json ]]; then continue; fi
-    slot; ev "radio_${name}_$R" --model "$m" --sizes 9,15 --games 200 --radio "disc:$R" &
+    slot; ev "docs/radio_${name}_$R" --model "$m" --sizes 9,15 --games 200 --radio "disc:$R" &
   done
 done
 wait

@@ -6,18 +6,18 @@ mu still reads every message that arrives, so the gap between "relay" and "own o
 is worth. Paired games: every variant plays the same seeded games through the same radio.
 
     python scripts/relay_ablation.py models/fov360-w2-relay --ranges 1.0,0.7 --seed 555 --games 100 \\
-        --json results/relay_ablation.json
+        --json results/docs/relay_ablation.json
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 
 import torch
 
 from agentnet.model import load_model
 from sim.radio import parse
+from sim.report import write_results
 from trainer.evaluate import evaluate, parse_sizes, team_policy
 
 
@@ -60,12 +60,11 @@ def main() -> None:
         for r in ranges:
             res = evaluate(team_policy(psi, m.mu, True, w), m.fov, sizes, a.games, a.seed, radio=parse(f"disc:{r}"),
                            width=w)
-            cells.update({f"{r}/{x['n']}": round(x["ratio"], 4) for x in res})
+            cells.update({f"{r}/{x['n']}": None if x["ratio"] is None else round(x["ratio"], 4) for x in res})
         out["ratio"][v] = cells
         print(f"| {v} | {' | '.join(f'{c:.3f}' for c in cells.values())} |", flush=True)
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_results(a.json, out, indent=1)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-folder = ROOT / "results"
+folder = ROOT / "results" / "docs"
+bench = ROOT / "results" / "benchmarks"
 MARK = "<!-- results_table.py "
 
 
@@ -239,7 +240,7 @@ def variants() -> list[str]:
 
 def policy_cost() -> list[str]:
     """benchmarks/bench_policy.py: one agent's psi + mu call at 15 vs 15, median of rounds."""
-    f = folder / "bench_policy.json"
+    f = bench / "bench_policy.json"
     if not f.exists():
         return []
     d = json.loads(f.read_text())
@@ -259,7 +260,7 @@ def cores() -> list[str]:
     shipped = load("fit_scan-exact")
     if shipped:
         fits["bigru-2"] = shipped
-    cost = {r["model"]: r for r in (load("bench_cores") or {}).get("results", [])}
+    cost = {r["model"]: r for r in (json.loads((bench / "bench_cores.json").read_text()) if (bench / "bench_cores.json").exists() else {}).get("results", [])}
     names = [("halves-1", "halves", "halves: two GRU sweeps that end at the agent, 1 layer"),
              ("halves-1-context2", "halves-context2", "halves + 2 neighbour layers (+-1, +-2) before it"),
              ("halves-1-context3", "halves-context3", "halves + 3 neighbour layers (+-1, +-2, +-4) before it"),
@@ -272,8 +273,8 @@ def cores() -> list[str]:
     base = cost.get("deepsets")
     if base:
         out.append(row(["deepsets (the paper's network)", "", "", f"{base['psi_mu_us_median']:.0f}", "1.00"]))
-    for key, bench, what in names:
-        f, c = fits.get(key), cost.get(bench)
+    for key, bname, what in names:
+        f, c = fits.get(key), cost.get(bname)
         if not f and not c:
             continue
         at = {x["step"]: x["agreement"] for x in f["curve"]} if f else {}
@@ -422,12 +423,12 @@ def large_recipe() -> list[str]:
 RELAY_RECIPE = [("fov360-w2-relay", "shipped: `--radio disc:0.3-2.0 --iters 4000` (teams of up to 9)",
                  ROOT / "models" / "fov360-w2-relay" / "manifest.json"),
                 ("relay-n12", "`--radio disc:0.5-2.0 --n-max 12 --max-agents 432 --iters 3500`",
-                 ROOT / "results" / "run_relay-n12.json"),
+                 folder / "run_relay-n12.json"),
                 ("relay-n15", "`--radio disc:0.3-2.0 --n-max 15 --max-agents 432 --iters 2700`",
-                 ROOT / "results" / "run_relay-n15.json"),
+                 folder / "run_relay-n15.json"),
                 ("relay-ft", "over the budget: the shipped relay, then `--init` it with `--radio disc:0.3-2.0 "
                  "--n-max 15 --max-agents 432 --dagger 1 --iters 2000 --lr 5e-4 --seed 3`",
-                 ROOT / "results" / "run_relay-ft.json")]
+                 folder / "run_relay-ft.json")]
 
 
 TUNE_RANGES = ("2.0", "1.0", "0.7")

@@ -24,7 +24,7 @@ wait
 train stale-nobear --latency-ms 0-200 --jitter-ms 10 --bearing-loss 0
 for L in 0 100 200; do
   for m in twin stale stale-nobear; do
-    slot; ev "stale_${m}_$L" --model "$RUNS/ft-$m" --sizes 9,15 --games 200 --latency-ms "$L" --tick-ms 20 \
+    slot; ev "docs/stale_${m}_$L" --model "$RUNS/ft-$m" --sizes 9,15 --games 200 --latency-ms "$L" --tick-ms 20 \
       --max-age 10 &
   done
 done

@@ -9,7 +9,7 @@ one() {  # fov, width
   out=runs/sweep/fov$1-w$2
   [ -f "$out/manifest.json" ] || $T train --arch deepsets --bearing-loss 0 --fov $1 --width $2 --hidden 64 \
     --feat 64 --iters 2000 --dagger 1 --seed 3 --out "$out" --no-progress > "runs/sweep-fov$1-w$2.out" 2>&1
-  ev width_fov$1_w$2 --model "$out" --sizes 3,6,9 --games 100
+  ev docs/width_fov$1_w$2 --model "$out" --sizes 3,6,9 --games 100
 }
 mkdir -p runs/sweep
 for fov in 360 180; do

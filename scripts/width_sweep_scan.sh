@@ -14,7 +14,7 @@ one() {  # fov, width
   loss=$([ "$2" -gt 0 ] && echo "--bearing-loss 1.0" || echo "--bearing-loss 0")
   [ -f "$out/manifest.json" ] || $T train $recipe $loss --fov $1 --width $2 --out "$out" \
     > "runs/sweep-scan-fov$1-w$2.out" 2>&1
-  ev width_scan_fov$1_w$2 --model "$out" --sizes 3,6,9 --games 100
+  ev docs/width_scan_fov$1_w$2 --model "$out" --sizes 3,6,9 --games 100
 }
 mkdir -p runs/sweep-scan
 # The widths the shipped models use first, then the rest, alternating the fields of view.

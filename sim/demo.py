@@ -20,6 +20,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from sim.baselines import engineered, greedy
 from sim.game import DT
 from sim.plot import save_game_plot
+from sim.report import provenance
 from sim.rollout import rollout
 
 # name -> (policy, fov, column title)
@@ -109,7 +110,7 @@ def main(
     doc = {"model": "expert", "fov": 360, "seed": seed, "games": games, "dt": DT,
            "policies": {k: {"fov": POLICIES[k][1]} for k in names},
            "command": f"python -m sim.demo --games {games} --seed {seed} --sizes {sizes} --out {out}",
-           "seconds": round(elapsed, 1), "results": results}
+           "seconds": round(elapsed, 1), "provenance": provenance(), "results": results}
     # One line per team size keeps the per-game lists from swamping the file.
     head = json.dumps({k: v for k, v in doc.items() if k != "results"}, indent=1)[:-2]
     body = ",\n  ".join(json.dumps(r) for r in results)
