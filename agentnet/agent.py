@@ -32,7 +32,7 @@ from agentnet import wire
 from agentnet.link import Inbound, LinkSpec, check_rules
 from agentnet.wire import DROPPED, LATE, MISSED, RADIO, READ, READ_OLDER  # wire.INBOX codes
 from sim import radio as radio_model
-from sim.link import TICK_MS
+from sim.link import TICK_MS, Inbox
 from sim.radio import BIN, BINS, RadioSpec
 
 log = logging.getLogger("agentnet.agent")
@@ -84,11 +84,12 @@ class Agent:
         self.cpu0: float | None = None  # process CPU time at the run's first observation
         self.last_tick = self.game = -1
         self.box: dict[int, dict[int, bytes]] = {}  # tick -> sender -> message (pruning touches a few ticks)
-        self.later: dict[int, dict[int, int]] = {}  # lockstep: tick -> sender -> the tick its delayed message is read
+        # Which of those mu reads (sim.link.Inbox, the rule rollouts and training use): when each can be read,
+        # and the radio's verdict on each tick's messages.
+        self.mail = Inbox(self.proto.max_age, (wire.MAX_AGENTS,))
         self.starts: list[tuple[int, int]] = []  # (first tick, game index) of the latest games, newest last
         self.inbound.clear()
         self.lost: dict[int, dict[int, int]] = {}  # tick -> sender whose message was lost -> why (wire.INBOX code)
-        self.in_range: dict[int, int] = {}  # tick -> bit mask of the senders the radio reaches this agent from
         self.dist: np.ndarray | None = None  # chord distance to every defender this tick (with a radio)
         self.bins = np.zeros((2, BINS), np.int64)  # awaited and read teammate messages, by distance
         self.before: tuple[int, list[bytes]] = (-1, [])  # (tick, the messages mu read then): a relay's psi input
@@ -223,6 +224,7 @@ class Agent:
             self._game_start(*start)
         self.state_seq = m["seq"]
         self.proto = proto
+        self.mail.max_age = proto.max_age
         self.radio = radio
         log.debug("agent %d: ctl state %d: %s, link %s, %d rules", self.id, m["seq"], proto, base, len(rules))
         self.status()
@@ -325,11 +327,12 @@ class Agent:
             return
         game, step = self.game_step(o.tick)
         self.dist, ok = radio_model.into(self.radio, self.inbound.seed, game, step, self.id, phi, self.width)
-        reach = wire.mask(np.flatnonzero(ok).tolist())
-        self.in_range[o.tick] = reach
+        reach = np.zeros(wire.MAX_AGENTS, bool)
+        reach[:len(ok)] = ok
+        self.mail.rule(o.tick, reach)
         box = self.box.get(o.tick, {})
         for s in list(self.expected):
-            if not reach >> s & 1:
+            if not reach[s]:
                 self.lost.setdefault(o.tick, {})[s] = RADIO
                 if s in box:
                     del box[s]
@@ -349,12 +352,9 @@ class Agent:
         oldest = tick - self.proto.max_age
         for t in [t for t in self.box if t < oldest]:
             del self.box[t]
-        for t in [t for t in self.later if t < oldest]:
-            del self.later[t]
+        self.mail.prune(tick)
         for t in [t for t in self.lost if t < tick]:
             del self.lost[t]
-        for t in [t for t in self.in_range if t < oldest]:
-            del self.in_range[t]
 
     # Messages ---------------------------------------------------------------------------------------
 
@@ -374,9 +374,8 @@ class Agent:
                 self._lose(s, tick, DROPPED)
             else:
                 if k:
-                    self.later.setdefault(tick, {})[s] = tick + k
                     self._lose(s, tick, LATE)  # not lost: on its way, so not awaited at its own tick
-                self._deliver(s, tick, m)
+                self._deliver(s, tick, m, k)
             return
         now = self.inbound.offer(s, game, step, tick, m, arrived)
         if now is None:
@@ -393,9 +392,9 @@ class Agent:
         if tick == self.tick:
             self.waiting.discard(s)
 
-    def _deliver(self, s: int, tick: int, m: bytes) -> None:
-        reach = self.in_range.get(tick)
-        if reach is not None and not reach >> s & 1:  # the radio's verdict on that tick is known: out of reach
+    def _deliver(self, s: int, tick: int, m: bytes, ticks: int = 0) -> None:
+        """s's message of `tick` is through its link: mu may read it `ticks` ticks later (lockstep latency)."""
+        if not self.mail.reached(tick, s):  # the radio's verdict on that tick is known: out of reach
             self.drop("radio", f"msg from {s} tick {tick} (out of reach)")
             self._lose(s, tick, RADIO)
             return
@@ -413,6 +412,7 @@ class Agent:
         if box is None:
             box = self.box[tick] = {}
         box[s] = m
+        self.mail.arrive(tick, s, ticks)
         if tick == self.tick:
             self.waiting.discard(s)
 
@@ -445,43 +445,23 @@ class Agent:
         """Every awaited message is in (or lost), or the comm deadline passed: mu can run."""
         return self.obs is not None and (not self.waiting or now >= self.deadline)
 
-    def _heard(self, s: int, box: dict[int, bytes], first: int) -> bytes | None:
-        """s's message for this tick (box: this tick's messages), or in realtime its newest within max_age; in
-        lockstep, the freshest that has arrived (sim.link.Freshest). Never older than the game's `first` tick."""
-        if self.proto.mode == "lockstep":
-            for t in range(self.tick, max(self.tick - self.proto.max_age, first) - 1, -1):
-                m = self.box.get(t, {}).get(s)
-                if m is not None and self.later.get(t, {}).get(s, t) <= self.tick:
-                    return m
-            return None
-        m = box.get(s)
-        if m is not None or not self.proto.max_age:
-            return m
-        for t in sorted((t for t in self.box if t < self.tick), reverse=True):  # the newest first
-            if t < max(self.tick - self.proto.max_age, first):
-                break
-            if s in self.box[t]:
-                return self.box[t][s]
-        return None
-
     def heard(self) -> list[bytes]:
         """The messages mu reads this tick: in id order, the agent's own at its place, as the team network
         sums them."""
         out = []
         lost = self.lost.get(self.tick, {})
-        box = self.box.get(self.tick, {})
         senders = sorted(self.expected | {self.id})
         first = self.tick - self.game_step(self.tick)[1]  # never a message of the game before
+        got = self.mail.read(self.tick, first).tolist()  # the tick of each sender's message mu reads, -1: none
         codes = bytearray(b"\xff" * (senders[-1] + 1)) if self.recording else None  # -1: not awaited
         for s in senders:
-            m = self.own_msg if s == self.id else self._heard(s, box, first)
+            m = self.own_msg if s == self.id else self.box.get(got[s], {}).get(s)
             if m is not None:
                 out.append(m)
             elif s not in lost:
                 self.drop("missed", f"msg from {s} tick {self.tick}: deadline")
             if codes is not None and s != self.id:
-                fresh = s in box and self.later.get(self.tick, {}).get(s, self.tick) <= self.tick
-                codes[s] = (READ if fresh else READ_OLDER) if m is not None else lost.get(s, MISSED)
+                codes[s] = (READ if got[s] == self.tick else READ_OLDER) if m is not None else lost.get(s, MISSED)
             if self.dist is not None and s != self.id and s < len(self.dist):
                 k = min(int(self.dist[s] / BIN), BINS - 1)
                 self.bins[0, k] += 1

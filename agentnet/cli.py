@@ -9,15 +9,19 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from agentnet.options import options
 from agentnet.settings import Play
 from agentnet.wire import VersionError
+from sim.link import LinkSpec
+from sim.settings import describe, flag
 
 PLAY = {f.name: f for f in fields(Play)}  # the simulator's settings, declared once
 
@@ -38,20 +42,8 @@ Multicast = Annotated[bool | None, typer.Option("--multicast/--no-multicast", he
                                                "(default: on, zenoh's default)", rich_help_panel="Zenoh")]
 LogLevel = Annotated[str, typer.Option("--log-level", help="debug, info, warning or error")]
 
-# Link emulation options (agentnet.link.LinkSpec).
-Drop = Annotated[float, typer.Option("--drop", help="probability that an inbound message is lost",
-                                     rich_help_panel="Link emulation")]
-Loss = Annotated[str, typer.Option("--loss", help="independent or gilbert (bursty)", rich_help_panel="Link emulation")]
-Burst = Annotated[float, typer.Option("--burst", help="gilbert: mean loss-burst length in messages",
-                                      rich_help_panel="Link emulation")]
-Latency = Annotated[float, typer.Option("--latency-ms", help="added delay (ms)", rich_help_panel="Link emulation")]
-Jitter = Annotated[float, typer.Option("--jitter-ms", help="delay jitter, uniform +- (ms)",
-                                       rich_help_panel="Link emulation")]
-Dup = Annotated[float, typer.Option("--duplicate", help="probability of a duplicate copy",
-                                    rich_help_panel="Link emulation")]
-Reorder = Annotated[float, typer.Option("--reorder", help="probability that a message is held back "
-                                        "--reorder-ms so later ones overtake it", rich_help_panel="Link emulation")]
-ReorderMs = Annotated[float, typer.Option("--reorder-ms", rich_help_panel="Link emulation")]
+# The link emulation options: one per sim.link.LinkSpec field, its default, help and limits declared there.
+LINK_PANEL = "Link emulation"
 Radio = Annotated[str | None, typer.Option(
     "--radio", help="a radio between teammates: disc:R (delivered within chord distance R, e.g. disc:0.7), "
     "disc:LO-HI (a range per game) or pathloss[:name=value,...] (docs/radio.md)", rich_help_panel="Link emulation")]
@@ -92,13 +84,12 @@ def _fail(msg: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def _link(drop, loss, burst, latency, jitter, dup, reorder, reorder_ms):
-    from agentnet.link import LinkSpec
-
+def _link(values: dict, base: LinkSpec | None = None) -> LinkSpec:
+    """The link options given (LinkSpec fields by name) over `base`, checked; a bad one names its option."""
     try:
-        return LinkSpec(drop, loss, burst, latency, jitter, dup, reorder, reorder_ms).validate("--link")
+        return replace(base or LinkSpec(), **values).validate("--link")
     except ValueError as e:
-        _fail(str(e).replace("--link.", "--").replace("_", "-"))
+        _fail(re.sub(r"--link\.(\w+)", lambda m: flag(m.group(1)), str(e)))
 
 
 def _write_json(path: Path | None, res: dict) -> None:
@@ -111,13 +102,13 @@ def _write_json(path: Path | None, res: dict) -> None:
 
 
 @app.command()
+@options("link", LinkSpec, LINK_PANEL)
 def run(
     id: Annotated[str, typer.Option("--id", help="the defender's id, 0..N-1; or several hosted in this process: "
                                     "a range 0-4 or a list 0,2,5")],
     model: Annotated[Path, typer.Option("--model", help="exported model folder (psi.pt, mu.pt, manifest.json)")],
     team: Annotated[str, typer.Option("--team", help="team name: keys live under agentnet/<team>/")] = "default",
-    drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
-    jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
+    link: dict | None = None,
     radio: Radio = None,
     seed: Annotated[int, typer.Option("--seed", help="link emulation seed (the simulator may set it)")] = 0,
     parent_pid: Annotated[int | None, typer.Option("--parent-pid", help="exit when this parent process is gone")]
@@ -134,7 +125,7 @@ def run(
     """
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
-    link = _link(drop, loss, burst, latency_ms, jitter_ms, duplicate, reorder, reorder_ms)
+    spec = _link(link or {})
     from agentnet.wire import check_team, parse_ids
 
     try:
@@ -157,7 +148,7 @@ def run(
     except ModelError as e:
         _fail(str(e))
     try:
-        code = Container(ids, m, team, zopts, link, seed, parent_pid, _radio(radio)).run()
+        code = Container(ids, m, team, zopts, spec, seed, parent_pid, _radio(radio)).run()
     except ValueError as e:
         _fail(str(e))
     # The session is closed and the summary logged: skip the interpreter's slow teardown (torch), during
@@ -168,19 +159,21 @@ def run(
     os._exit(code)
 
 
-def _play(name: str, flag: str | None = None):
-    """A simulator setting's option: its help text from its one declaration (agentnet.settings.Play)."""
-    return typer.Option(flag or "--" + name.replace("_", "-"), help=PLAY[name].metadata["help"])
+def _play(name: str, spelled: str | None = None):
+    """A simulator setting's option: its help text and rule from its one declaration (agentnet.settings.Play).
+    A setting whose default is None ("the model's", "auto") says what None means in its help instead."""
+    return typer.Option(spelled or flag(name), help=describe(PLAY[name]), show_default=PLAY[name].default is not None)
 
 
 @app.command()
+@options("link", LinkSpec, LINK_PANEL)
 def sim(
     n: Annotated[int, _play("n")],
     team: Annotated[str, typer.Option("--team", help="team name")] = "default",
     games: Annotated[int, _play("games")] = PLAY["games"].default,
     seed: Annotated[int, _play("seed")] = PLAY["seed"].default,
     first_index: Annotated[int, _play("first_index")] = PLAY["first_index"].default,
-    fov: Annotated[int, typer.Option("--fov", help="observation field of view: 360 or 180")] = 360,
+    fov: Annotated[int | None, _play("fov")] = PLAY["fov"].default,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="wait for every live agent (default)")] = True,
     rate: Annotated[float | None, typer.Option("--rate", help="realtime mode: step at HZ")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the results JSON here")] = None,
@@ -188,11 +181,10 @@ def sim(
     start_timeout: Annotated[float, _play("start_timeout_s", "--start-timeout")] = PLAY["start_timeout_s"].default,
     comm_deadline_ms: Annotated[float, _play("comm_deadline_ms")] = PLAY["comm_deadline_ms"].default,
     act_deadline_ms: Annotated[float, _play("act_deadline_ms")] = PLAY["act_deadline_ms"].default,
-    max_age: Annotated[int, _play("max_age")] = PLAY["max_age"].default,
+    max_age: Annotated[int | None, _play("max_age")] = PLAY["max_age"].default,
     tick_ms: Annotated[float, _play("tick_ms")] = PLAY["tick_ms"].default,
     max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
-    drop: Drop = 0.0, loss: Loss = "independent", burst: Burst = 1.0, latency_ms: Latency = 0.0,
-    jitter_ms: Jitter = 0.0, duplicate: Dup = 0.0, reorder: Reorder = 0.0, reorder_ms: ReorderMs = 20.0,
+    link: dict | None = None,
     radio: Radio = None, record: Record = None,
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
     multicast: Multicast = None, log_level: LogLevel = "info",
@@ -204,14 +196,14 @@ def sim(
     """
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
-    link = _link(drop, loss, burst, latency_ms, jitter_ms, duplicate, reorder, reorder_ms)
+    spec = _link(link or {})
     from agentnet.simulator import SimConfig, SimService
     from agentnet.zconf import open_session
 
     cfg = SimConfig(team=team, n=n, games=games, seed=seed, fov=fov, first_index=first_index,
                     mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
                     start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
-                    max_age=max_age, tick_ms=tick_ms, max_steps=max_steps, link=link.to_dict(), record=traj is not None,
+                    max_age=max_age, tick_ms=tick_ms, max_steps=max_steps, link=spec.to_dict(), record=traj is not None,
                     bag=str(record) if record else None)
     if (spec := _radio(radio)) is not None:
         cfg.radio = spec.to_dict()
@@ -226,7 +218,7 @@ def sim(
     with open_session(zopts) as z:
         try:
             res = SimService(z, cfg).run()
-        except (TimeoutError, VersionError) as e:
+        except (TimeoutError, VersionError, ValueError) as e:
             _fail(str(e), 1)
     if traj is not None:
         import numpy as np
@@ -259,7 +251,7 @@ def _progress_bar():
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
             log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None,
-            bags: Path | None = None) -> dict:
+            bags: Path | None = None, link: dict | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -269,13 +261,13 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     except ScenarioError as e:
         _fail(str(e))
     if games is not None:  # the scenario's faults, if any, were checked against its own games
-        from dataclasses import replace
-
         sc = replace(sc, games=games)
     if radio:  # the command line's radio replaces the scenario's
-        from dataclasses import replace
-
         sc = replace(sc, radio=_radio(radio))
+    if link:  # the command line's link options replace the scenario's [link] fields
+        if sc.sweep_field in link:
+            _fail(f"{flag(sc.sweep_field)}: {scenario} sweeps {sc.sweep_field}")
+        sc = replace(sc, link=_link(link, sc.link))
     cb, bar = _progress_bar()
 
     def started(team: str, logdir: Path) -> None:
@@ -308,6 +300,7 @@ def _print_report(rep: dict) -> None:
 
 
 @app.command()
+@options("link", LinkSpec, LINK_PANEL, unset="the scenario's [link]")
 def launch(
     scenario: Annotated[Path, typer.Argument(help="scenario file (TOML), e.g. scenarios/demo.toml")],
     listen: Listen = None,
@@ -322,6 +315,7 @@ def launch(
                                                 rich_help_panel="Zenoh")] = None,
     radio: Radio = None,
     record: Record = None,
+    link: dict | None = None,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
@@ -333,7 +327,7 @@ def launch(
     _logging(log_level)
     zopts = _zopts(connect, None, zenoh_config, None, None)
     rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio,
-                  bags=record)
+                  bags=record, link=link)
     if traj is not None:
         import numpy as np
 

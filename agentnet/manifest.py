@@ -7,13 +7,12 @@ scenario checks and the CLIs read it) and nothing of the trainer.
 
 from __future__ import annotations
 
+from agentnet.wire import ACTIONS, MAX_WIDTH  # a message is what psi says, an action what mu says: on the wire
 from sim.observe import FOVS
 
 FORMAT_VERSION = 1
 BITS = 8  # a message value travels as one byte
 LEVELS = (1 << BITS) - 1  # value v in [0, 1] travels as round(v * LEVELS); the reader decodes byte / LEVELS
-MAX_WIDTH = 7  # bytes per message: the wire's limit too (agentnet.wire)
-ACTIONS = (-1, 0, 1)  # mu's logit index -> action
 ACTION_MEANING = {"-1": "clockwise", "0": "hold", "1": "counter-clockwise"}
 
 # The fields, what each holds, and which a reader needs. A field not listed here is free-form provenance
@@ -26,7 +25,7 @@ FIELDS = {
     "fov": f"the field of view the model observes with, degrees: {' or '.join(map(str, FOVS))}",
     "comm_dropout": "the message loss it was trained with",
     "relay": "psi also takes the messages heard the step before (absent: false)",
-    "actions": "mu's output: index_to_action and the meaning of each action",
+    "actions": "mu's output: index_to_action (mu's logit index -> action) and the meaning of each action",
     "message": "how a message value is coded in a byte",
     "network": "the network's settings (trainer.model.Config), to rebuild it",
 }

@@ -15,16 +15,12 @@ from agentnet import wire
 from agentnet.link import resolve
 from sim import settings
 from sim.game import DT, MAX_TIME
-from sim.link import TICK_MS, LinkSpec
+from sim.link import LinkSpec
 from sim.observe import FOVS
-from sim.settings import option
+from sim.settings import declared, like, option
+from sim.ticks import Ticks
 
 MODES = ("lockstep", "realtime")
-# A max_age of 0 with a latency reads no delayed message at all, and nothing would say so: left unset, it is
-# the ticks the worst-case delay takes, so every message the link delivers can be read when it arrives.
-MAX_AGE_HELP = ("the oldest teammate message an agent reads, in ticks (its freshest that has arrived). Default "
-                "(auto): the ticks the link's worst-case delay takes, latency + jitter (+ reorder-ms), so every "
-                "delivered message can be read; 0 reads only this tick's messages")
 
 
 @dataclass(kw_only=True)
@@ -34,7 +30,7 @@ class Play:
     seed: int = option(0, "game seed (game i of size n under seed S; the links' seed too, unless link_seed)",
                        min=0)
     first_index: int = option(0, "index of the first game", min=0)
-    fov: int | None = option(None, "observation field of view, degrees: 360 or 180 (default: the model's)",
+    fov: int | None = option(None, "observation field of view, degrees (default: the model's)",
                              choices=FOVS)
     mode: str = option("lockstep", "lockstep (wait for every live agent) or realtime (step at rate_hz)",
                        choices=MODES)
@@ -45,9 +41,8 @@ class Play:
     # that break reproducibility.
     comm_deadline_ms: float = option(500.0, "how long agents wait for their teammates' messages", gt=0)
     act_deadline_ms: float = option(2000.0, "lockstep: how long the simulator waits for actions", gt=0)
-    max_age: int | None = option(None, MAX_AGE_HELP, min=0)
-    tick_ms: float = option(TICK_MS, "lockstep: what one tick stands for, in ms; a message the link delays by L ms "
-                            "is read at the first tick at or after L", gt=0)
+    max_age: int | None = like(declared(Ticks, "max_age"))
+    tick_ms: float = like(declared(Ticks, "tick_ms"))
     max_steps: int = option(int(round(MAX_TIME / DT)), f"a game's time limit, in steps of dt = {DT}", min=1)
 
 

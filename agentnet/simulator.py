@@ -49,7 +49,7 @@ class SimConfig(Play):
     through which links."""
 
     team: str
-    fov: int | None = 360  # a service has no model to take it from
+    fov: int | None = None  # None: what the agents' models observe with (their status says it)
     link: dict = field(default_factory=dict)  # default link settings for the agents, LinkSpec fields
     links: list = field(default_factory=list)  # per-link rules
     link_seed: int | None = None  # default: seed
@@ -61,7 +61,8 @@ class SimConfig(Play):
     run_id: str | None = None
 
     def validate(self) -> SimConfig:
-        check_fov(self.fov)
+        if self.fov is not None:
+            check_fov(self.fov)
         bad = problems(play_of(self))
         if self.n is None:
             bad.insert(0, "n is missing")
@@ -284,6 +285,13 @@ class SimService:
                 raise TimeoutError(f"no agent of team {c.team} came alive within {c.start_timeout_s:g} s")
             log.warning("start timeout: missing agents %s, not synced %s; starting anyway", missing, unsynced)
             self.events.append({"event": "start_timeout", "missing": missing, "unsynced": unsynced})
+        if c.fov is None:  # Play.fov's default: the models'
+            with self.cv:
+                fovs = sorted({int(i["fov"]) for i in self.info.values() if "fov" in i})
+            if len(fovs) != 1:
+                raise ValueError(f"no fov given, and the agents' models observe with {fovs or 'no fov they said'}: "
+                                 "give one (--fov)")
+            c.fov = check_fov(fovs[0])
         startup_s = time.monotonic() - t_start
         indices = list(range(c.first_index, c.first_index + c.games))
         if self.bag is not None:

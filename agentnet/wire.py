@@ -32,16 +32,16 @@ from typing import NamedTuple
 
 import msgpack
 
-from agentnet.manifest import ACTIONS, MAX_WIDTH  # the export format's: a message is what psi says
-
 WIRE_VERSION = 2  # 2: roster and peers as bytes, ids up to 255; 1: as 64-bit integers, ids up to 63
 MAX_AGENTS = 256
+MAX_WIDTH = 7  # bytes per message: the export format's limit too (agentnet.manifest)
 MAX_INTRUDERS = 256
 MAX_MASK_BYTES = MAX_AGENTS // 8
 MAX_MSG_BYTES = 32  # a msg/<id> payload: w + a few bytes of framing
 MAX_OBS_BYTES = 64 + MAX_MASK_BYTES + 8 * (MAX_INTRUDERS + 1) + 4 * MAX_AGENTS
 MAX_ACT_BYTES = 8192  # reports carry a small stats map; a recorded run's actions carry their link decisions
 MAX_CTL_BYTES = 65536
+ACTIONS = (-1, 0, 1)  # mu's output, as the manifest names it (agentnet.manifest)
 
 _TEAM = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 

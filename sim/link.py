@@ -13,10 +13,14 @@ Loss models:
                   long-run loss rate is `drop` and a loss burst lasts `burst` messages on average
                   (p_bad->good = 1/burst, p_good->bad = drop/(1-drop)/burst).
 A delivered message may also get a second copy (`duplicate`) and a delay per copy (latency + uniform
-jitter, plus `reorder_ms` with probability `reorder`); only the runtime's wall clock uses delays.
+jitter, plus `reorder_ms` with probability `reorder`). A realtime runtime waits the delays out on its wall
+clock; everywhere else (lockstep runs, `trainer eval`, training) a delay counts in ticks (`ticks_of`).
 
 Two views of the same draws: `TeamLinks` (numpy, every link of a team in B games at once) and `Link`
 (one link, plain Python ints, for a runtime that sees one message at a time). A test holds them equal.
+`Inbox` is the one rule for which of the arrived messages a receiver reads (the freshest within `max_age`
+and its game), with the link's and the radio's verdicts composed there; `train_draws` gives every purpose
+of a training step link draws of its own.
 """
 
 from __future__ import annotations
@@ -204,33 +208,98 @@ def ticks_of(delay_s, tick_ms: float):
     return x if x.ndim else int(x)
 
 
-class Freshest:
-    """Latency in ticks, for a team in B games: which step's message each receiver reads from each sender.
+class Inbox:
+    """Which message a receiver reads: the one rule, for a team in B games and for one runtime agent alike.
 
-    The message of step t that arrives k ticks later can be read from step t + k on, for as long as it is at
-    most `max_age` steps old; of those, the freshest is read (as a runtime agent does)."""
+    Each sender's message of step t is read from step t + k on, k its latency in ticks (0: at once), if the
+    link delivered it and the radio reached the receiver when it was sent. At step `step` a receiver reads,
+    of each sender, the freshest such message that is at most `max_age` steps old and not from before its
+    game began (`first`). Arrays of any shape ending in the sender axis: (B, N_recv, N_send) in a rollout or
+    a training batch, (N_send,) in a runtime agent, which learns the fates one message at a time.
+    """
 
-    NEVER = np.iinfo(np.int64).max
+    NEVER = np.iinfo(np.int64).max  # the step a lost message may be read from
 
-    def __init__(self, max_age: int):
+    def __init__(self, max_age: int, shape: tuple[int, ...]):
         if max_age < 0:
             raise ValueError(f"max_age must be >= 0, got {max_age}")
-        self.max_age = max_age
-        self.ready: dict[int, np.ndarray] = {}  # sent step -> (B, N, N) the step it can be read from
+        self.max_age, self.shape = max_age, tuple(shape)
+        self.ready: dict[int, np.ndarray] = {}  # sent step -> the step each message can be read from
+        self.reach: dict[int, np.ndarray] = {}  # sent step -> the radio's verdict (absent: no radio, or not known)
 
-    def add(self, step: int, arrival: np.ndarray) -> None:
-        """The messages of `step` (TeamLinks.arrival for every game, -1: lost)."""
-        self.ready[step] = np.where(arrival >= 0, step + arrival, self.NEVER)
-        for t in [t for t in self.ready if t < step - self.max_age]:
-            del self.ready[t]
+    def _ready(self, step: int) -> np.ndarray:
+        r = self.ready.get(step)
+        if r is None:
+            r = self.ready[step] = np.full(self.shape, self.NEVER, np.int64)
+        return r
 
-    def heard(self, step: int, rows=slice(None)) -> np.ndarray:
-        """(B', N, N) int: the sent step of the message each receiver reads at `step`, -1 for none."""
+    def add(self, step: int, arrival: np.ndarray, reach: np.ndarray | None = None, rows=None) -> None:
+        """Every message of `step` at once: arrival (TeamLinks.arrival, -1 lost) and the radio's verdict, for
+        the games `rows` (the others: nothing)."""
+        r = self._ready(step)
+        ok = arrival >= 0 if reach is None else (arrival >= 0) & reach
+        r[slice(None) if rows is None else rows] = np.where(ok, step + arrival, self.NEVER)
+        self.prune(step)
+
+    def arrive(self, step: int, sender: int, ticks: int) -> None:
+        """One message of `step` got through its link: readable `ticks` later."""
+        self._ready(step)[..., sender] = step + ticks
+
+    def rule(self, step: int, reach: np.ndarray) -> None:
+        """The radio's verdict on the messages of `step` (bool, the array's shape), known after they arrive."""
+        self.reach[step] = reach
+
+    def reached(self, step: int, sender: int) -> bool:
+        """False when the radio is known to have missed the receiver with sender's message of `step`."""
+        v = self.reach.get(step)
+        return v is None or bool(v[..., sender])
+
+    def read(self, step: int, first=0, rows=slice(None)) -> np.ndarray:
+        """The sent step of the message each receiver reads from each sender at `step` (-1: none). `first`: the
+        step the receiver's game began (an int, or an array that broadcasts against the senders' axis)."""
         out = None
         for t in sorted(self.ready):  # oldest first: a fresher message that is in overrides it
+            if t < step - self.max_age or t > step:
+                continue
             ok = self.ready[t][rows] <= step
+            if t in self.reach:
+                ok &= self.reach[t][rows]
+            if not np.isscalar(first) or first > 0:
+                ok &= t >= first
             out = np.where(ok, t, -1 if out is None else out)
+        if out is None:
+            out = np.full(np.empty(self.shape)[rows].shape, -1, np.int64)
         return out
+
+    def prune(self, step: int) -> None:
+        """Forget what no receiver at `step` or later can read."""
+        for d in (self.ready, self.reach):
+            for t in [t for t in d if t < step - self.max_age]:
+                del d[t]
+
+    def clear(self) -> None:
+        self.ready.clear()
+        self.reach.clear()
+
+
+# Link draws in training --------------------------------------------------------------------------------
+# A training step draws links for several purposes: comm-dropout and the radio on its states, each unrolled
+# relay round, and the history behind stale messages. Each (purpose, step, round) gets a link step hashed from
+# them, and state b of group g is game g * GROUP_GAMES + b, so no two purposes, steps, groups or rounds of one
+# run share a draw (hand-built step numbers did: tests/test_link_model.py). A state slot keeps its game, so a
+# disc range drawn per game (sim.radio) stays the slot's in every round.
+
+DELIVER, RELAY, STALE = 1, 2, 3  # the purposes
+GROUP_GAMES = 1 << 32
+
+
+def train_draws(purpose: int, it: int, group: int, B: int, round: int = 0) -> tuple[np.ndarray, int]:
+    """(games (B,), link step): where training step `it` draws the links of `purpose` for group `group`'s
+    B states (round: a relay round, or a history step). Independent loss only: a Gilbert-Elliott chain would
+    step through every link step up to the hashed one."""
+    games = group * GROUP_GAMES + np.arange(B, dtype=np.int64)
+    step = _mix(_mix(_mix(purpose) ^ it) ^ round) >> 8  # 56 bits: (step << 4) + draw stays within 64
+    return games, int(step)
 
 
 # One link, one message at a time ----------------------------------------------------------------------

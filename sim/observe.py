@@ -25,7 +25,7 @@ class Observation:
     # (B, N_recv, N_send) bool: which teammates' messages of this step the links deliver (sim.link),
     # own always; None: every message arrives. Senders not in play send nothing, whatever it says.
     heard: np.ndarray | None = None
-    # With latency in ticks (sim.link.Freshest): (B, N_recv, N_send) int, the step whose message each receiver
+    # With latency in ticks (sim.link.Inbox): (B, N_recv, N_send) int, the step whose message each receiver
     # reads from each sender (-1: none; `heard` is heard_step >= 0). None: this step's own messages.
     heard_step: np.ndarray | None = None
     max_age: int = 0  # with heard_step: no receiver reads a message older than step - max_age

@@ -9,7 +9,7 @@ import numpy as np
 
 from sim.expert import expert_actions
 from sim.game import DT, MAX_TIME, State, initial_states, step
-from sim.link import Freshest, LinkSpec, TeamLinks
+from sim.link import Inbox, LinkSpec, TeamLinks
 from sim.observe import Observation, check_fov, observe
 from sim.oneonone import EPS, HOLD_TOL
 from sim.radio import RadioSpec, TeamRadio
@@ -41,7 +41,7 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     the games still running. With `link` and/or `radio`, each step's observations say which messages
     arrive (Observation.heard: sim.link's and sim.radio's draws for game `indices[g]` under `link_seed`;
     `width`, the message's bytes, sizes the radio's frame). With `tick_ms`, the link's delays count in
-    ticks of that many ms (sim.link.Freshest): each receiver reads the freshest message of each sender that
+    ticks of that many ms (sim.link.Inbox): each receiver reads the freshest message of each sender that
     has arrived and is at most `max_age` steps old (Observation.heard_step)."""
     if tick_ms is not None and not (np.isfinite(tick_ms) and tick_ms > 0):
         raise ValueError(f"tick_ms must be > 0, got {tick_ms}")
@@ -63,10 +63,12 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
     latency = tick_ms is not None and link is not None and not link.instant
     if link is not None and (link.drop or latency) and not isinstance(policy, str):
         links = TeamLinks(link, link_seed, games, n)
-    fresh = Freshest(max_age) if latency or (tick_ms is not None and max_age) else None
     radios = None
     if radio is not None and not isinstance(policy, str):
         radios = TeamRadio(radio, link_seed, games, n, width)
+    # With ticks, a receiver may read an older message (Observation.heard_step); without, only this step's.
+    stale = latency or bool(tick_ms is not None and max_age)
+    inbox = Inbox(max_age if stale else 0, (G, n, n)) if links is not None or radios is not None or stale else None
     memory: dict = {}
     for t in range(int(round(max_time / dt))):
         if live.size == 0:
@@ -76,19 +78,18 @@ def play(state: State, policy: Policy | str = "expert", fov: int = 360, dt: floa
             act = expert_policy(s, eps)
         else:
             obs = observe(s.phi, s.d_alive, s.p, s.i_alive, fov)
-            if fresh is not None:  # latency in ticks: this step's messages join those on their way
-                arr = links.arrival(t, tick_ms) if links is not None else np.zeros((G, n, n), np.int64)
-                if radios is not None:  # the radio decides at the step a message is sent
-                    arr[live] = np.where(radios.heard(t, s.phi, live), arr[live], -1)
-                fresh.add(t, arr)
-                obs.heard_step, obs.max_age = fresh.heard(t, live), max_age
-                obs.heard = obs.heard_step >= 0
-            else:
-                if links is not None:
-                    obs.heard = links.heard(t, live)
-                if radios is not None:  # the radio and the link must both let a message through
-                    r = radios.heard(t, s.phi, live)
-                    obs.heard = r if obs.heard is None else obs.heard & r
+            if inbox is not None:  # this step's messages join those on their way; the radio decides as they leave
+                if links is None:
+                    arr = np.zeros((live.size, n, n), np.int64)
+                elif latency:
+                    arr = links.arrival(t, tick_ms, live)
+                else:
+                    arr = np.where(links.heard(t, live), 0, -1)
+                inbox.add(t, arr, radios.heard(t, s.phi, live) if radios is not None else None, live)
+                got = inbox.read(t, rows=live)
+                obs.heard = got >= 0
+                if stale:
+                    obs.heard_step, obs.max_age = got, max_age
             obs.step, obs.rows, obs.memory = t, live, memory
             act = np.asarray(policy(obs))
         step(s, act, dt, eps)

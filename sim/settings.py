@@ -47,6 +47,18 @@ def flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+def describe(f: Field) -> str:
+    """A setting's help text with its rule, for --help: "... (0..1)", "... (>= 1)", "... (one of: a, b)"."""
+    r, unit = f.metadata, f.metadata.get("unit", "")
+    if "choices" in r:
+        rule = f"one of: {', '.join(map(str, r['choices']))}"
+    elif "min" in r and "max" in r:
+        rule = f"{r['min']:g}..{r['max']:g}{unit}"
+    else:
+        rule = ", ".join(f"{say} {r[key]:g}{unit}" for key, _, say in BOUNDS if key in r)
+    return f"{f.metadata['help']} ({rule})" if rule else f.metadata["help"]  # not [..]: rich reads it as markup
+
+
 def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isnan(v)
 

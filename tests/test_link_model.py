@@ -132,9 +132,9 @@ def test_ticks_of_counts_the_first_tick_at_or_after_the_delay():
 
 
 def test_freshest_reads_the_newest_message_that_has_arrived_within_max_age():
-    from sim.link import Freshest
+    from sim.link import Inbox
 
-    f = Freshest(max_age=3)
+    f = Inbox(3, (1, 2, 2))
 
     def arr(k):  # one game, receiver 0 hears sender 1 with delay k ticks (-1: lost)
         return np.array([[[0, k], [0, 0]]])
@@ -142,8 +142,8 @@ def test_freshest_reads_the_newest_message_that_has_arrived_within_max_age():
     seen = []
     for t, k in enumerate([2, 0, -1, 3, 1, -1, -1, -1, -1]):
         f.add(t, arr(k))
-        seen.append(int(f.heard(t)[0, 0, 1]))
-        assert f.heard(t)[0, 0, 0] == t  # an agent's own message: always this step's
+        seen.append(int(f.read(t)[0, 0, 1]))
+        assert f.read(t)[0, 0, 0] == t  # an agent's own message: always this step's
     # step 0's message is read from step 2 on, step 1's at once; step 3's (3 ticks) would be read at 6, but step
     # 4's (1 tick) is fresher and in at 5; at 8, step 4's is 4 steps old: nothing
     assert seen == [-1, 1, 1, 1, 1, 4, 4, 4, -1]

@@ -21,7 +21,7 @@ from trainer.data import label, random_states
 from trainer.evaluate import evaluate, parse_sizes, team_policy
 from trainer.export import FewGRU, Mu, Psi, export_model, load_shipped, same_actions
 from trainer.model import BiGRU, Config, TeamNet
-from trainer.train import TrainConfig, check, links, train
+from trainer.train import TrainConfig, check, train
 
 TINY = dict(hidden=12, feat=12, layers=2)
 SCAN = dict(arch="scan", scan_dim=8, scan_layers=1)
@@ -130,15 +130,21 @@ def test_team_forward_hears_what_the_links_delivered(net):
 
 
 def test_comm_dropout_masks_come_from_the_link_model():
+    from sim.link import DELIVER, GROUP_GAMES, train_draws
+    from trainer.train import delivered
+
     cfg = TrainConfig(comm_dropout=0.5, seed=3)
-    m = links(cfg, it=11, group=2, B=64, N=6)
+    phi = np.zeros((64, 6))
+    m = delivered(cfg, 11, 2, phi)
     assert m.shape == (64, 6, 6) and m.dtype == torch.bool
     assert bool(m[:, torch.arange(6), torch.arange(6)].all())  # an agent always hears itself
     assert 0.4 < 1 - m[:, ~torch.eye(6, dtype=torch.bool)].float().mean() < 0.6
-    ref = TeamLinks(LinkSpec(drop=0.5), 3, np.arange(64) + 128, 6).heard(11)
-    assert np.array_equal(m.numpy(), ref)  # games of group 2 are 128.., the step is the optimizer's
-    assert not torch.equal(m, links(cfg, it=12, group=2, B=64, N=6))
-    assert links(TrainConfig(), it=11, group=2, B=64, N=6) is None
+    games, step = train_draws(DELIVER, 11, 2, 64)
+    assert games[0] == 2 * GROUP_GAMES
+    ref = TeamLinks(LinkSpec(drop=0.5), 3, games, 6).heard(step)
+    assert np.array_equal(m.numpy(), ref)  # group 2's states are games of their own, the step hashed
+    assert not torch.equal(m, delivered(cfg, 12, 2, phi))
+    assert delivered(TrainConfig(), 11, 2, phi) is None
 
 
 @pytest.mark.parametrize("w", [0, 1, 2, 7])

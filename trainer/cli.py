@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
+import re
 import shlex
 import sys
-import typing
 from pathlib import Path
 
 import typer
+
+from agentnet.options import options, params
+from sim.link import LinkSpec
+from sim.settings import flag
+from trainer.settings import EvalConfig
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Learn what to communicate: imitate the matching expert, export psi/mu, evaluate.")
@@ -41,14 +45,12 @@ class TrainCommand:
     def __signature__(self) -> inspect.Signature:
         from trainer.train import TrainConfig
 
-        types = typing.get_type_hints(TrainConfig)
-
         def opt(name: str, kind: type, default, help: str) -> inspect.Parameter:
             return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=kind,
                                      default=typer.Option(default, help=help))
 
         return inspect.Signature(
-            [opt(f.name, types[f.name], f.default, f.metadata["help"]) for f in dataclasses.fields(TrainConfig)]
+            params(TrainConfig)  # one option per field, its help and rule declared there
             + [opt("out", Path, Path("runs/model"), "Output folder: checkpoint, log, then psi.pt/mu.pt/manifest."),
                opt("resume", bool, True, "Resume from OUT/ckpt.pt if present."),
                opt("minutes", float, None, "Stop (checkpointed and exported) after this many minutes; rerun "
@@ -70,68 +72,41 @@ app.command("train", help=TRAIN_HELP)(TrainCommand())
 
 
 @app.command("eval")
-def eval_(
-    model: str = typer.Option(..., help="A model folder, or expert | greedy | engineered | flood (engineered, "
-                              "relaying every angle it knows, one hop per step)."),
-    fov: int = typer.Option(None, help="Field of view (defaults to the model's; 360 for baselines)."),
-    sizes: str = typer.Option("1-15", help="Team sizes n (n vs n): a range 1-15 or a list 3,6,9."),
-    games: int = typer.Option(200, help="Games per size."),
-    seed: int = typer.Option(2026, help="Seed of the games (pick one you did not train on)."),
-    drop: float = typer.Option(0.0, help="Probability that a teammate's message is lost, per receiver."),
-    loss: str = typer.Option("independent", help="Loss model: independent, or gilbert (bursts of losses)."),
-    burst: float = typer.Option(1.0, help="gilbert: mean length of a loss burst, in messages."),
-    latency_ms: float = typer.Option(0.0, "--latency-ms", help="Message delay, ms (counted in ticks of --tick-ms)."),
-    jitter_ms: float = typer.Option(0.0, "--jitter-ms", help="The delay is uniform in latency +- jitter, ms."),
-    tick_ms: float = typer.Option(20.0, "--tick-ms", help="How long one step stands for, ms: a message delayed "
-                                  "by L ms is read at the first step at or after L (50 Hz: 20)."),
-    max_age: int = typer.Option(0, "--max-age", help="The oldest teammate message an agent reads, in steps "
-                                "(its freshest one that has arrived)."),
-    radio: str = typer.Option("", help="A radio between teammates (sim.radio): disc:R (delivered within chord "
-                              "distance R, e.g. disc:0.7), disc:LO-HI (a range per game), or "
-                              "pathloss[:name=value,...]. Empty: every teammate in range."),
-    json_path: Path = typer.Option(None, "--json", help="Write the results JSON here."),
-    plot: Path = typer.Option(None, help="Write a captures-vs-size plot here."),
-    threads: int = typer.Option(1, help="Torch threads. The calls are small: one thread is fastest, and "
-                                "more than the free cores makes them spin."),
-    jobs: int = typer.Option(1, help="Worker processes, each playing every JOBS-th game (one thread each): "
-                             "the same games, game for game, in less time on several cores."),
-):
+@options("link", LinkSpec, "Link emulation")
+@options("settings", EvalConfig)
+def eval_(settings: dict, link: dict) -> None:
     """Closed-loop games to the end, the policy and the expert on the same seeded games.
 
     Message loss and delay are drawn by the project's one link model (sim.link), seeded by --seed as
-    `agentnet sim` seeds its links, so a lockstep run with the same --drop/--loss/--burst plays these very
-    games. With --latency-ms, --jitter-ms or --max-age, each agent reads the freshest message of each
-    teammate that has arrived, up to --max-age steps old (docs/training.md)."""
+    `agentnet sim` seeds its links, so a lockstep run with the same link options plays these very games.
+    With a delay (--latency-ms, --jitter-ms, --reorder) or --max-age, each agent reads the freshest message
+    of each teammate that has arrived, up to --max-age steps old; left unset, --max-age is the ticks the
+    worst-case delay takes, as in `agentnet sim` and scenario files (docs/training.md)."""
+    try:
+        cfg = EvalConfig(**settings)
+        spec = LinkSpec(**link).validate("--link")
+    except ValueError as e:
+        _fail(re.sub(r"--link\.(\w+)", lambda m: flag(m.group(1)), str(e)))
+    if bad := cfg.problems(spec):
+        _fail("; ".join(bad))
     import torch
 
-    torch.set_num_threads(max(1, threads))
+    torch.set_num_threads(cfg.threads)
     from rich.console import Console
     from rich.progress import track
     from rich.table import Table
 
-    from sim.link import LinkSpec
     from sim.radio import parse as radio_parse
     from trainer.evaluate import BASELINES, baseline_policy, evaluate, parse_sizes, team_policy
 
+    # The names the results below are built from.
+    model, fov, games, seed, tick_ms, json_path, plot, jobs = (cfg.model, cfg.fov, cfg.games, cfg.seed, cfg.tick_ms,
+                                                               cfg.json, cfg.plot, cfg.jobs)
+    link, drop, latency_ms, jitter_ms = spec, spec.drop, spec.latency_ms, spec.jitter_ms
+    stale, max_age = cfg.stale(spec), cfg.age(spec)
     try:
-        sz = parse_sizes(sizes)
-        if games < 1:
-            raise ValueError(f"--games must be >= 1, got {games}")
-        link = LinkSpec(drop=drop, loss=loss, burst=burst, latency_ms=latency_ms,
-                        jitter_ms=jitter_ms).validate("--link")
-        if not tick_ms > 0:
-            raise ValueError(f"--tick-ms must be > 0, got {tick_ms}")
-        if max_age < 0:
-            raise ValueError(f"--max-age must be >= 0, got {max_age}")
-        stale = bool(latency_ms or jitter_ms or max_age)
-        if stale and model in ("engineered", "flood"):
-            raise ValueError(f"--latency-ms, --jitter-ms and --max-age are played by learned models; {model} "
-                             "reads each step's own angles")
-        radio_spec = radio_parse(radio) if radio else None
-        if fov is not None and fov not in (360, 180):
-            raise ValueError(f"--fov must be 360 or 180, got {fov}")
-        if jobs < 1:
-            raise ValueError(f"--jobs must be >= 1, got {jobs}")
+        sz = parse_sizes(cfg.sizes)
+        radio_spec = radio_parse(cfg.radio) if cfg.radio else None
         if model in BASELINES:
             width, comm = None, None
             f = fov or 360

@@ -274,7 +274,7 @@ class TeamNet(nn.Module):
         (None: every present teammate's), as one hop per step would on a state that stood still.
         stale = (own, intr, intr_mask) of the A + 1 latest states, now first ((B, A+1, N, 2), (B, A+1, N, M, 2),
         (B, A+1, N, M)), and age (B, N, N) long: each receiver reads each sender's message of `age` steps ago,
-        -1 for none (latency; sim.link.Freshest)."""
+        -1 for none (latency; sim.link.Inbox)."""
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
         if hasattr(self, "sigma_r"):

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from sim.game import initial_states
-from sim.link import Freshest, LinkSpec, TeamLinks
+from sim.link import DELIVER, RELAY, STALE, Inbox, LinkSpec, TeamLinks, train_draws
 from sim.radio import TeamRadio, parse
 from sim.report import provenance
 from sim.rollout import play
@@ -141,56 +141,60 @@ def ages(cfg: TrainConfig, it: int, group: int, played: np.ndarray, N: int) -> t
     """Latency in training: (B, N, N) long [receiver, sender], how many steps ago the message each receiver
     reads was said (-1: none), for the states of group `group` at step `it`, whose latest A + 1 states were
     played (B, A+1). The group's latency is uniform in --latency-ms (drawn from (seed, step, group)); the
-    messages of the A + 1 steps go through the link model and sim.link.Freshest picks the freshest arrived
-    one, as sim.rollout.play does in a game."""
+    messages of the A + 1 steps go through the link model (sim.link.train_draws), and sim.link.Inbox reads
+    them as it does in a game."""
     lo, hi = latency_range(cfg.latency_ms)
     L = float(np.random.default_rng([cfg.seed, it, group, 1]).uniform(lo, hi))
     B, A1 = played.shape
-    links = TeamLinks(stale_link(cfg, L), cfg.seed, np.arange(B) + group * B, N)
-    fresh = Freshest(A1 - 1)
-    base = it * A1  # every training step draws its own link steps
-    for j in range(A1):
-        fresh.add(base + j, links.arrival(base + j, cfg.tick_ms))
-    got = fresh.heard(base + A1 - 1)  # (B, N, N) the link step of the message read, -1 for none
-    age = np.where(got >= 0, base + A1 - 1 - got, -1)
-    age = np.where(np.take_along_axis(played, np.clip(age, 0, None).reshape(B, -1), 1).reshape(age.shape),
-                   age, -1)  # a message from before the game's start was never said
-    return torch.from_numpy(age)
+    spec = stale_link(cfg, L)
+    arrivals = []
+    for j in range(A1):  # j: the history's steps, oldest first
+        games, step = train_draws(STALE, it, group, B, j)
+        arrivals.append(TeamLinks(spec, cfg.seed, games, N).arrival(step, cfg.tick_ms))
+    return torch.from_numpy(stale_ages(arrivals, played))
 
 
-def links(cfg: TrainConfig, it: int, group: int, B: int, N: int) -> torch.Tensor | None:
-    """Comm-dropout: which messages of step `it` arrive, (B, N, N) bool [receiver, sender], drawn by the
-    project's link model (sim.link) for games group * B .. group * B + B - 1; None without dropout."""
-    if not cfg.comm_dropout:
-        return None
-    games = np.arange(B) + group * B
-    return torch.from_numpy(TeamLinks(LinkSpec(drop=cfg.comm_dropout), cfg.seed, games, N).heard(it))
+def stale_ages(arrivals: list[np.ndarray], played: np.ndarray) -> np.ndarray:
+    """(B, N, N) the age of the message each receiver reads after the A + 1 steps whose arrivals
+    (TeamLinks.arrival, (B, N, N) each, oldest first) are given; played (B, A+1), newest first, says which of
+    those steps the state's game had played (a message from before the game began was never said)."""
+    A1 = len(arrivals)
+    inbox = Inbox(A1 - 1, arrivals[0].shape)
+    for j, arr in enumerate(arrivals):
+        inbox.add(j, arr)
+    first = (A1 - played.sum(1)).reshape(-1, 1, 1)  # the step each state's game began, (B, 1, 1)
+    got = inbox.read(A1 - 1, first)
+    return np.where(got >= 0, A1 - 1 - got, -1)
 
 
 radio_parse = functools.lru_cache(parse)  # the training loop asks for the same radio at every step
 
 
-def delivered(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> torch.Tensor | None:
+def delivered(cfg: TrainConfig, it: int, group: int, phi: np.ndarray, purpose: int = DELIVER,
+              round: int = 0) -> torch.Tensor | None:
     """What comm-dropout and the radio (sim.radio, from the defenders' angles phi (B, N)) both let through
-    at link step `it` to games group * B .. group * B + B - 1, (B, N, N) [receiver, sender]; None when every
-    message arrives. A game's disc range (disc:LO-HI) follows from the game alone, its losses from the step."""
-    heard = links(cfg, it, group, *phi.shape)
+    at training step `it` to group `group`'s states, (B, N, N) [receiver, sender]; None when every message
+    arrives. A state's disc range (disc:LO-HI) follows from its game alone, its losses from the link step."""
+    B, N = phi.shape
+    games, step = train_draws(purpose, it, group, B, round)
+    heard = None
+    if cfg.comm_dropout:
+        heard = torch.from_numpy(TeamLinks(LinkSpec(drop=cfg.comm_dropout), cfg.seed, games, N).heard(step))
     if not cfg.radio:
         return heard
-    B, N = phi.shape
-    r = TeamRadio(radio_parse(cfg.radio), cfg.seed, np.arange(B) + group * B, N, max(cfg.width, 1))
-    r = torch.from_numpy(r.heard(it, phi))
+    r = TeamRadio(radio_parse(cfg.radio), cfg.seed, games, N, max(cfg.width, 1))
+    r = torch.from_numpy(r.heard(step, phi))
     return r if heard is None else heard & r
 
 
 def relay_rounds(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> list:
     """A relay's exchange rounds before mu reads: 1..cfg.rounds (drawn from (seed, step), not the run's rng),
-    each through its own comm-dropout and radio draws (link step it + (j + 1) * iters, after every training
-    step's own) for the same games, so each state keeps its radio range in every round, as a game does."""
+    each through comm-dropout and radio draws of its own (sim.link.train_draws) for the same states, so each
+    state keeps its radio range in every round, as a game does."""
     if not cfg.relay:
         return []
     k = int(np.random.default_rng([cfg.seed, it, group]).integers(1, cfg.rounds + 1))
-    return [delivered(cfg, it + (j + 1) * cfg.iters, group, phi) for j in range(k)]
+    return [delivered(cfg, it, group, phi, RELAY, j) for j in range(k)]
 
 
 def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
