@@ -205,9 +205,18 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the simulator ends the bag
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    w = BagWriter(args.bag, args.team, args.realtime, args.flush_s)
-    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=64 << 20)
     stdin = sys.stdin.buffer
+    try:
+        w = BagWriter(args.bag, args.team, args.realtime, args.flush_s)
+    except Exception as e:  # an unwritable target, say: the run goes on, and its report names the cause
+        error = f"{type(e).__name__}: {e}"
+        log.error("recording stopped: %s", error)
+        while stdin.read1(1 << 16):  # to the end, so that the simulator meets no closed pipe
+            pass
+        print(json.dumps({"files": 0, "messages": 0, "writer_s": 0.0, "malformed_records": 0, "error": error}),
+              flush=True)
+        return
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=64 << 20)
     while chunk := stdin.read1(1 << 16):
         unpacker.feed(chunk)
         for f in unpacker:
