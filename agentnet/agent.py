@@ -329,13 +329,12 @@ class Agent:
         self.dist, ok = radio_model.into(self.radio, self.inbound.seed, game, step, self.id, phi, self.width)
         reach = np.zeros(wire.MAX_AGENTS, bool)
         reach[:len(ok)] = ok
-        self.mail.rule(o.tick, reach)
+        self.mail.rule(o.tick, reach)  # the inbox now reads none of those; what is left here is counting
         box = self.box.get(o.tick, {})
-        for s in list(self.expected):
+        for s in self.expected:
             if not reach[s]:
                 self.lost.setdefault(o.tick, {})[s] = RADIO
                 if s in box:
-                    del box[s]
                     self.drop("radio", f"msg from {s} tick {o.tick} (out of reach)")
 
     def said(self, message: bytes, now: float) -> None:

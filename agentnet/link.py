@@ -135,11 +135,12 @@ class Inbound:
 
     def arrival(self, sender: int, game: int, step: int, tick: int, tick_ms: float) -> int | None:
         """Latency in ticks (lockstep): sender's message of `tick` is read `k` ticks later (its first copy;
-        model.ticks_of); None when its link loses it. No timer: the tick it is read at is the agent's to keep."""
+        sim.link.first_tick); None when its link loses it. No timer: the tick it is read at is the agent's to keep."""
         copies = self.link(sender).offer(game, step)
         if self.log is not None:
             self.log.append((sender, tick, copies))
-        return min(model.ticks_of(d, tick_ms) for d in copies) if copies else None
+        k = model.first_tick(copies, tick_ms)
+        return None if k < 0 else k
 
     def next_due(self) -> float:
         return self.pending[0][0] if self.pending else float("inf")

@@ -208,6 +208,12 @@ def ticks_of(delay_s, tick_ms: float):
     return x if x.ndim else int(x)
 
 
+def first_tick(copies: tuple[float, ...], tick_ms: float) -> int:
+    """In how many ticks a message whose copies are delayed by `copies` (s) can be read: its first copy's
+    (ticks_of); -1 when no copy arrives."""
+    return min(ticks_of(d, tick_ms) for d in copies) if copies else -1
+
+
 class Inbox:
     """Which message a receiver reads: the one rule, for a team in B games and for one runtime agent alike.
 
@@ -351,8 +357,7 @@ class Link:
 
     def arrival(self, game: int, step: int, tick_ms: float) -> int:
         """TeamLinks.arrival for this one link: ticks until the message of `step` is read, -1 when lost."""
-        c = self.copies(game, step)
-        return min(ticks_of(d, tick_ms) for d in c) if c else -1
+        return first_tick(self.copies(game, step), tick_ms)
 
     def copies(self, game: int, step: int) -> tuple[float, ...]:
         if self.lost(game, step):
