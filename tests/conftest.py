@@ -3,6 +3,7 @@ a test leaves no agent process and no listening port behind."""
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import uuid
@@ -34,6 +35,32 @@ def listening_session(**kw):
         z.close()
         raise
     return z, ep
+
+
+@functools.cache
+def reference_expert(n: int, seed: int, games: int) -> tuple[int, ...]:
+    """The expert's captures in games 0..games-1 of (n, seed), computed another way than sim.rollout's expert
+    (which trainer.evaluate and the simulator both call): one game at a time, a plain loop of steps, each
+    matching from tests/expert_reference.py's plain solver (numpy masks, its own Hungarian search) instead of
+    sim.expert's, its matched defenders chasing (sim.oneonone) and the rest holding."""
+    import expert_reference as plain
+    import numpy as np
+
+    from sim.game import DT, MAX_TIME, initial_states, step
+    from sim.oneonone import EPS, HOLD_TOL, chase, heading
+
+    out = []
+    for g in range(games):
+        s = initial_states(n, seed, [g])
+        for _ in range(int(round(MAX_TIME / DT))):
+            if s.done[0]:
+                break
+            j = plain.assign(s.phi, s.p, s.d_alive, s.i_alive)  # (1, N): intruder index or -1
+            pj = np.take_along_axis(s.p, np.maximum(j, 0)[..., None], axis=-2)
+            act = np.where(j >= 0, chase(s.phi, heading(s.phi, pj), HOLD_TOL), 0)
+            step(s, act, DT, EPS)
+        out.append(int(s.captures[0]))
+    return tuple(out)
 
 
 @pytest.fixture(scope="session")

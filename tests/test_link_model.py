@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from conftest import reference_expert
 from typer.testing import CliRunner
 
 from agentnet.launcher import launch
@@ -86,6 +87,7 @@ def test_lockstep_with_bursty_drop_plays_trainer_evals_games(tiny_model, team, t
     got = run["results"][0]["per_game"]
     assert [g["policy"] for g in got] == [g["policy"] for g in ev]
     assert [g["expert"] for g in got] == [g["expert"] for g in ev]
+    assert [g["expert"] for g in got] == list(reference_expert(n, seed, games))  # the plain solver's expert
 
     # Game for game, step for step: the same trajectories, and not those of clean links.
     m = load_model(tiny_model)
@@ -154,19 +156,43 @@ def test_eval_with_latency_reads_older_messages_and_is_reproducible(tiny_model, 
     m = load_model(tiny_model)
     pol = team_policy(m.psi, m.mu)
     base = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True)
-    # no delay and max_age 0: ticks change nothing
-    same = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=LinkSpec(),
-                   tick_ms=20.0, max_age=0)
+
+    def ages(**kw):
+        """The rollout with these link settings, and at each step the age (step - the step of the message read,
+        -1 for none) of what each receiver reads from each teammate: Observation.heard_step, as the policy got it."""
+        seen = []
+
+        def spy(obs):
+            assert obs.heard_step is not None and obs.max_age == kw["max_age"]
+            off = ~np.eye(n, dtype=bool)[None].repeat(len(obs.rows), 0)
+            hs = obs.heard_step[off]
+            seen.append((obs.step, np.where(hs >= 0, obs.step - hs, -1)))
+            own = obs.heard_step[:, np.arange(n), np.arange(n)]
+            assert (own == obs.step).all()  # its own message: always this step's
+            return pol(obs)
+
+        res = rollout(n, seed, indices=range(games), policy=spy, fov=m.fov, record=True, tick_ms=20.0, **kw)
+        return res, seen
+
+    # No delay, through the inbox (max_age 4: older messages may be read, so one is built): every teammate's
+    # message of this very step is read, and the games are those without ticks.
+    same, seen = ages(link=LinkSpec(), max_age=4)
+    assert all((a == 0).all() for _, a in seen)
     np.testing.assert_array_equal(same.traj["phi"], base.traj["phi"])
+    # 10-70 ms at 20 ms ticks: read 1 to 4 steps later (the first tick at or after the delay), never this step's,
+    # never past max_age; once a first message is in, each later step reads one
     spec = LinkSpec(latency_ms=40.0, jitter_ms=30.0)
-    late = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=spec, tick_ms=20.0,
-                   max_age=4)
+    late, seen = ages(link=spec, max_age=4)
+    got = np.concatenate([a for _, a in seen])
+    assert set(np.unique(got).tolist()) <= {-1, 1, 2, 3, 4} and {1, 4} <= set(got.tolist())
+    assert all((a >= 1).all() for t, a in seen if t >= 4)
     again = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=spec, tick_ms=20.0,
                     max_age=4)
     np.testing.assert_array_equal(late.traj["phi"], again.traj["phi"])
     # a fixed 100 ms: every teammate's message is read 5 steps after it was said, none sooner
-    slow = rollout(n, seed, indices=range(games), policy=pol, fov=m.fov, record=True, link=LinkSpec(latency_ms=100.0),
-                   tick_ms=20.0, max_age=6)
+    slow, seen = ages(link=LinkSpec(latency_ms=100.0), max_age=6)
+    for t, a in seen:
+        assert (a == (5 if t >= 5 else -1)).all(), (t, a)
     assert slow.traj["phi"].shape != base.traj["phi"].shape or not np.array_equal(slow.traj["phi"], base.traj["phi"])
     assert late.traj["phi"].shape != base.traj["phi"].shape or not np.array_equal(late.traj["phi"], base.traj["phi"])
 

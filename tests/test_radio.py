@@ -10,6 +10,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from conftest import REPO
 from typer.testing import CliRunner
 
 from agentnet.launcher import launch
@@ -140,6 +141,36 @@ def test_baselines_under_the_radio():
                                   rollout(6, 4, 6, policy=engineered, radio=alone).captures)
 
 
+def test_flood_relays_news_over_several_hops():
+    """A chain under a disc radio: defenders 0.5 rad apart (neighbours 0.495 apart) with a range of 0.6, so each
+    hears only its neighbours and news of defender 0 must cross k hops to reach defender k. Flood's tables
+    (its memory) hold each teammate's 1-byte angle as it was k - 1 steps ago, from step k - 1 on."""
+    from sim.baselines import quantize_angle
+    from sim.game import initial_states
+    from sim.observe import observe
+
+    n = 5
+    s = initial_states(n, 2, [0])
+    s.phi = np.array([[0.5 * k for k in range(n)]])  # the chain, held still: each step sees the same radio
+    radio = TeamRadio(radio_parse("disc:0.6"), 0, np.array([0]), n, 1)
+    hops = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])  # (receiver, about)
+    mem: dict = {}
+    for t in range(n + 1):
+        heard = radio.heard(t, s.phi)
+        np.testing.assert_array_equal(heard[0], hops <= 1)  # the geometry: only neighbours hear each other
+        obs = observe(s.phi, s.d_alive, s.p, s.i_alive, 360)
+        obs.heard, obs.step, obs.memory = heard, t, mem
+        flood(obs)
+        known_t = mem["flood_t"][0]  # (agent, about): the step each teammate's angle dates from, -1: unknown
+        want = np.where(hops <= t + 1, t - np.maximum(hops - 1, 0), -1)
+        want[hops == 0] = t  # its own: now
+        np.testing.assert_array_equal(known_t, want, err_msg=f"step {t}")
+        levels = quantize_angle(s.phi[0])  # what was said about each teammate, 1 byte, from however far
+        far = (hops >= 1) & (known_t >= 0)
+        np.testing.assert_allclose(mem["flood_phi"][0][far], (levels * (2 * np.pi / 256))[None].repeat(n, 0)[far])
+    assert known_t[0, n - 1] == known_t[n - 1, 0] == n - (n - 2)  # 4 hops apart: at step 5, as of step 2
+
+
 def test_a_relay_psi_reads_what_was_heard_the_step_before(tiny_relay):
     m = load_model(tiny_relay)
     assert m.relay and m.manifest["relay"] is True
@@ -162,7 +193,7 @@ def test_models_before_relays_load_as_non_relays(tiny_model, tmp_path):
     manifest.pop("relay")
     (tmp_path / "m" / "manifest.json").write_text(json.dumps(manifest))
     assert not load_model(tmp_path / "m").relay
-    assert not load_model("models/fov360-w1").relay  # shipped before relays: no field
+    assert not load_model(REPO / "models" / "fov360-w1").relay  # shipped before relays: no field
     manifest["relay"] = "yes"
     (tmp_path / "m" / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ValueError, match="relay must be true or false"):
@@ -202,8 +233,15 @@ def test_lockstep_with_radio_and_relays_plays_trainer_evals_games(tiny_relay, te
                         radio=radio_parse(text), width=2)
         assert blind.traj["phi"].shape != res.traj["phi"].shape or not np.array_equal(blind.traj["phi"],
                                                                                       res.traj["phi"])
-    out = json.dumps(rep["runs"][0]["radio"])
-    assert "by_distance" in out
+    # The disc's report by distance: each bin is [lo, hi) in game units. Within 0.9 only the links' 20 % drop
+    # loses messages; past it none is ever read, though they were awaited.
+    disc = json.loads(json.dumps(rep["runs"][0]["radio"]))["by_distance"]  # as a results file holds it
+    assert [b["d"] for b in disc] == [[0.25 * k, 0.25 * (k + 1)] for k in range(8)]
+    inside = [b for b in disc if b["d"][1] <= 0.9 and b["expected"]]
+    outside = [b for b in disc if b["d"][0] >= 0.9 and b["expected"]]
+    assert inside and outside
+    assert all(0.6 < b["fraction"] <= 1.0 for b in inside), inside
+    assert all(b["delivered"] == 0 for b in outside), outside
 
 
 def _no_relay(m):

@@ -13,7 +13,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from conftest import listening_session
+from conftest import listening_session, reference_expert
 
 from agentnet import wire
 from agentnet.launcher import launch
@@ -191,6 +191,7 @@ def test_demo_with_a_tiny_model(tiny_model, tmp_path):
     ref = trainer_eval(tiny_model, 7, 1, 0)  # the demo's 7 v 7, seed 0
     assert [g["policy"] for g in clean["per_game"]] == [g["policy"] for g in ref["per_game"]]
     assert [g["expert"] for g in clean["per_game"]] == [g["expert"] for g in ref["per_game"]]
+    assert [g["expert"] for g in clean["per_game"]] == list(reference_expert(7, 0, 1))  # the plain solver's expert
     assert clean["games"] == lossy["games"] == 1
     assert 0.2 < rep["runs"][1]["link"]["measured_drop_rate"] < 0.4
     assert all(c == 0 for c in rep["agent_exit_codes"].values())
@@ -219,6 +220,7 @@ def test_launch_json_matches_trainer_eval(tiny_model, team, tmp_path):
     assert [g["index"] for g in res["per_game"]] == [g["index"] for g in ref["per_game"]] == list(range(games))
     assert [g["policy"] for g in res["per_game"]] == [g["policy"] for g in ref["per_game"]]
     assert [g["expert"] for g in res["per_game"]] == [g["expert"] for g in ref["per_game"]]
+    assert [g["expert"] for g in res["per_game"]] == list(reference_expert(n, seed, games))  # the plain solver's
     for k in ("expert_captures", "policy_captures", "ratio"):
         assert res[k] == pytest.approx(ref[k]), k
     assert rep["steps_per_s"] > 0 and rep["p99_ms"] >= rep["p50_ms"] > 0

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from conftest import listening_session
+from conftest import listening_session, reference_expert
 
 from agentnet import wire
 from agentnet.batch import msg_batch, obs_batch
@@ -140,6 +140,7 @@ def test_grouped_lockstep_plays_trainer_eval_games(tiny_model, team, processes):
     assert [g["policy"] for g in per] == ref.captures.tolist()
     (ev,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)  # trainer eval: its own expert rollouts
     assert [(g["expert"], g["policy"]) for g in per] == [(g["expert"], g["policy"]) for g in ev["per_game"]]
+    assert [g["expert"] for g in per] == list(reference_expert(n, seed, games))  # the plain solver's expert
     np.testing.assert_array_equal(clean["traj"]["phi"], ref.traj["phi"])  # step for step
     # Each hosted agent is its own agent in the report: its own counters, the same as in a process of its own.
     sent, heard = counters(ref.traj["d_alive"], [g["steps"] for g in per])

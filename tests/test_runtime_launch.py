@@ -11,7 +11,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
-from conftest import agents_of
+from conftest import agents_of, reference_expert
 
 from agentnet import wire
 from agentnet.launcher import launch
@@ -46,6 +46,8 @@ def test_lockstep_reproduces_trainer_eval_and_drop_is_measured(tiny_model, team)
     cols = [(g["index"], g["expert"], g["policy"]) for g in clean["results"][0]["per_game"]]
     assert cols == [(g["index"], g["expert"], g["policy"]) for g in ev["per_game"]]
     assert clean["results"][0]["expert_captures"] == pytest.approx(ev["expert_captures"])
+    # ... and the expert column against an expert computed another way (the plain reference solver, game by game)
+    assert [g["expert"] for g in clean["results"][0]["per_game"]] == list(reference_expert(n, seed, games))
     for r in (clean, lossy):
         assert r["width"] == 2 and r["bytes_per_msg"] <= 2 + 6
         assert r["msgs_sent"] > 0 and r["steps_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0

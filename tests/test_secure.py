@@ -29,6 +29,8 @@ from sim.rollout import rollout
 from trainer.evaluate import team_policy
 
 N, GAMES, SEED = 6, 3, 11
+# One worker runs this file, so that the module's secured launch (every attack test reads it) is played once.
+pytestmark = pytest.mark.xdist_group("secure")
 WEAKEN = os.environ.get("AGENTNET_TEST_WEAKEN", "")
 
 
