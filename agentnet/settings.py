@@ -9,10 +9,10 @@ checked before anything starts (numpy at most).
 from __future__ import annotations
 
 import typing
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from agentnet import wire
-from agentnet.link import resolve
+from agentnet.link import RULE_KEYS
 from sim import settings
 from sim.game import DT, MAX_TIME
 from sim.link import LinkSpec
@@ -21,6 +21,7 @@ from sim.settings import declared, like, option
 from sim.ticks import Ticks
 
 MODES = ("lockstep", "realtime")
+DELAYS = ("latency_ms", "jitter_ms", "reorder", "reorder_ms")  # the LinkSpec fields a message's delay comes from
 
 
 @dataclass(kw_only=True)
@@ -70,9 +71,12 @@ def tick_of(play: Play) -> float:
 
 def played_age(play: Play, link: dict, rules: list[dict]) -> int:
     """max_age as a simulator run plays it, with its default link `link` and per-link rules `rules`
-    (agentnet.link rule tables): auto (None) reads the slowest of them (LinkSpec.read_age)."""
+    (agentnet.link rule tables): auto (None) reads the slowest link there can be (LinkSpec.read_age), each
+    delay setting at its largest over the default and the rules, so no link's messages go unread."""
     base = LinkSpec.from_dict(link)
-    return max(s.read_age(play.max_age, tick_of(play)) for s in [base] + [resolve(base, [r], 0, 0) for r in rules])
+    specs = [base] + [replace(base, **{k: v for k, v in r.items() if k not in RULE_KEYS}) for r in rules]
+    worst = replace(base, **{k: max(getattr(s, k) for s in specs) for k in DELAYS})
+    return worst.read_age(play.max_age, tick_of(play))
 
 
 def play_of(obj) -> dict:
