@@ -37,6 +37,24 @@ def listening_session(**kw):
     return z, ep
 
 
+def png_pixels(path):
+    """A PNG's pixels, decoded (matplotlib.image): (H, W, 3) uint8 RGB."""
+    import matplotlib.image
+    import numpy as np
+
+    img = matplotlib.image.imread(str(path))
+    return np.round(img[..., :3] * 255).astype(np.uint8) if img.dtype != np.uint8 else img[..., :3]
+
+
+def share_of_colour(pixels, colour: str, tol: int = 6) -> float:
+    """The share of pixels within `tol` (per channel, 0-255) of a matplotlib colour ("C0", "0.94", "red")."""
+    import matplotlib.colors
+    import numpy as np
+
+    rgb = np.round(np.array(matplotlib.colors.to_rgb(colour)) * 255)
+    return float((np.abs(pixels.astype(int) - rgb).max(-1) <= tol).mean())
+
+
 @functools.cache
 def reference_expert(n: int, seed: int, games: int) -> tuple[int, ...]:
     """The expert's captures in games 0..games-1 of (n, seed), computed another way than sim.rollout's expert

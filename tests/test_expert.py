@@ -116,6 +116,16 @@ def test_unbatched_and_empty_inputs():
     assert assign(np.zeros((2, 0)), np.full((2, 3, 2), 2.0)).shape == (2, 0)
 
 
+@pytest.mark.parametrize("n, seed", [(1, 3), (2, 4), (3, 7), (4, 5), (5, 1)])
+def test_rollout_expert_plays_the_plain_reference_experts_games(n, seed):
+    """sim.rollout's expert (the column trainer eval and the simulator report) against the expert played
+    another way: one game at a time, each step's matching from the plain reference solver (conftest)."""
+    from conftest import reference_expert
+
+    games = 4
+    np.testing.assert_array_equal(rollout(n, seed, games=games).captures, reference_expert(n, seed, games))
+
+
 def test_expert_games_capture_at_least_initial_matching():
     ok, total = 0, 0
     for n in range(1, 16):

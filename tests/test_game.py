@@ -192,10 +192,17 @@ def test_baselines_play(fov):
 
 
 def test_plot(tmp_path):
+    from conftest import png_pixels, share_of_colour
+
     from sim.plot import plot_game, save_game_plot
 
     out = save_game_plot(tmp_path / "g.png", n=3, seed=0, index=1)
-    assert out.exists() and out.stat().st_size > 1000
+    px = png_pixels(out)
+    assert px.shape == (792, 720, 3)  # 6 x 6.6 inches at 120 dpi
+    assert share_of_colour(px, "0.94") > 0.05  # the disc, filled
+    for d in range(3):  # each defender's path, in its own colour
+        assert share_of_colour(px, f"C{d}") > 3e-5, d
+    assert share_of_colour(px, "C3") < 1e-5  # and no fourth defender
     res = rollout(2, 0, games=2, record=True)
     ax = plot_game(res.traj, game=1, title="two")
     assert ax.get_title() == "two"

@@ -13,7 +13,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from conftest import listening_session, reference_expert
+from conftest import listening_session, png_pixels, reference_expert, share_of_colour
 
 from agentnet import wire
 from agentnet.launcher import launch
@@ -122,6 +122,56 @@ def test_realtime_max_age(tiny_model, team, tmp_path):
     assert got[8]["msgs_delivered"] >= 0.6 * offered[8] and got[8]["drops"].get("too_old", 0) == 0
 
 
+def test_realtime_never_reads_a_message_of_the_game_before(tiny_model, team, tmp_path):
+    """Realtime at 50 Hz, 50 ms latency (a message arrives 2-3 ticks after its tick), a 2 ms comm deadline and
+    max_age 8, three games of 30 steps: the last messages of a game arrive during the first ticks of the next,
+    young enough for max_age (ticks run on across games), and are never read there. Seen from outside, through
+    the monitor endpoint: a recorded run's actions carry each agent's inbox codes for the tick it acted on."""
+    codes: list[tuple[int, int, bytes]] = []  # (tick, agent, inbox code per sender)
+    game_of: dict[int, int] = {}  # tick -> game
+    held = []
+
+    def on_act(s):
+        a = wire.unpack_act(s.payload.to_bytes())
+        if a.action is not None and a.rec is not None and a.rec.inbox:
+            codes.append((a.tick, wire.parse_id(str(s.key_expr)), bytes(a.rec.inbox)))
+
+    def on_obs(s):
+        o = wire.unpack_obs(s.payload.to_bytes())
+        game_of[o.tick] = o.game
+
+    def watch(eps):  # before any agent starts: every tick and every action is seen
+        z = open_session(ZenohOptions(connect=[eps[1]], multicast=False))
+        k = wire.Keys(team)
+        held.append(z)
+        held.extend([z.declare_subscriber(k.act("*"), on_act), z.declare_subscriber(k.obs("*"), on_obs)])
+
+    try:
+        rep = launch(scenario(tiny_model, team, n=3, games=3, seed=2, mode="realtime", rate_hz=50.0, max_steps=30,
+                              comm_deadline_ms=2, max_age=8, link={"latency_ms": 50.0}),
+                     monitor=["tcp/127.0.0.1:0"], logs=tmp_path / "logs", bags=tmp_path / "bag", on_listen=watch)
+    finally:
+        for h in held[1:]:
+            h.undeclare()
+        if held:
+            held[0].close()
+    assert rep["agent_exit_codes"] == {"0": 0, "1": 0, "2": 0}
+    first = {}
+    for tick, g in sorted(game_of.items()):
+        first.setdefault(g, tick)
+    assert sorted(first) == [0, 1, 2]
+    read = (wire.READ, wire.READ_OLDER)
+    by_step: dict[int, list[bytes]] = defaultdict(list)
+    for tick, _, inbox in codes:
+        by_step[tick - first[game_of[tick]]].append(inbox)
+    assert by_step[0] and by_step[1]
+    for step in (0, 1):  # nothing of this game can be in yet, and nothing of the game before is read
+        assert not any(c in read for inbox in by_step[step] for c in memoryview(inbox).cast("b")), step
+    # the positive control: later in a game, older ticks' messages are read (what the game before's would be)
+    later = [c for st, ib in by_step.items() if st >= 4 for x in ib for c in memoryview(x).cast("b")]
+    assert wire.READ_OLDER in later
+
+
 # agentnet monitor ---------------------------------------------------------------------------------------------
 
 LINE = re.compile(r"^\s*[\d.]+ (\w+)(?:/(\d+))?\s+(.*)$")
@@ -185,7 +235,13 @@ def test_demo_with_a_tiny_model(tiny_model, tmp_path):
     assert "team @ drop 0 " in r.stdout and "team @ drop 0.3" in r.stdout and f"picture: {out / 'demo.png'}" in r.stdout
     rep = json.loads((out / "demo.json").read_text())
     assert [run["sweep_point"] for run in rep["runs"]] == [{"drop": 0.0}, {"drop": 0.3}]
-    assert (out / "demo.png").stat().st_size > 1000
+    px = png_pixels(out / "demo.png")  # one game under each link condition, side by side
+    h, w, _ = px.shape
+    assert 1.5 < w / h < 2.5, px.shape
+    for half in (px[:, : w // 2], px[:, w // 2:]):
+        assert share_of_colour(half, "0.94") > 0.05  # its disc
+        for d in range(7):  # 7 v 7: every defender's path in its colour
+            assert share_of_colour(half, f"C{d}") > 1e-5, d
     assert sorted(p.name for p in out.glob("traj-*.npz")) == ["traj-0.npz", "traj-1.npz"]
     clean, lossy = (run["results"][0] for run in rep["runs"])
     ref = trainer_eval(tiny_model, 7, 1, 0)  # the demo's 7 v 7, seed 0
