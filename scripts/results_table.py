@@ -458,7 +458,7 @@ STEPS = [("sizes_fov360-w1-deepsets", "deepsets + DAgger, {steps[models/fov360-w
          ("dropcheck_fov360-w1-drop30_0.3", "comm-dropout {comm_dropout[models/fov360-w1-drop30]} in training "
           "instead (`fov360-w1-drop30`), at {drop_pct[dropcheck_fov360-w1-drop30_0.3]} drop")]
 # file, options on top of `trainer train --fov 360 --width 1 --dagger 6` (arch deepsets), steps. The exp_ runs'
-# folders were not kept, so their steps are stated here, as the commits that added the files stated them.
+# manifests were not kept, so their steps are typed here: the one kind of figure no file holds.
 VARIANTS = [("sizes_fov360-w1-deepsets", "`--seed 1 --iters 20000`, stopped at {steps[models/fov360-w1-deepsets]}: "
              "`fov360-w1-deepsets`", "{steps[models/fov360-w1-deepsets]}"),
             ("exp_l4", "`--seed 3 --layers 4`", "13,000"),
