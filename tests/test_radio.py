@@ -249,3 +249,46 @@ def _no_relay(m):
     def psi(own, intr, seen, msgs, mask):
         return m.psi(own, intr, seen, msgs[:, :0], mask[:, :0])
     return team_policy(psi, m.mu, True, 2)
+
+
+def test_agentnet_run_radio_and_its_no_positions_fallback(tiny_model, team, monkeypatch, no_leaks):
+    """`agentnet run --radio disc:0.5` (each agent process's own option; the scenario names no radio) plays the
+    games trainer eval plays under that radio. Then the same launch with observations that carry no team
+    positions (a simulator before the radio): each agent counts a no_positions drop for every tick it plays,
+    keeps running, and reads every message, so the games are those without a radio."""
+    import subprocess
+
+    from agentnet import launcher, wire
+
+    popen = subprocess.Popen
+
+    def with_radio(cmd, *a, **kw):  # every agent process gets --radio on its command line
+        if cmd[1:4] == ["-m", "agentnet.cli", "run"]:
+            cmd = [*cmd, "--radio", "disc:0.5"]
+        return popen(cmd, *a, **kw)
+
+    monkeypatch.setattr(launcher.subprocess, "Popen", with_radio)
+    n, games, seed = 4, 2, 3
+    m = load_model(tiny_model)
+
+    def play(**kw):
+        return rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
+                       width=m.width, **kw)
+
+    rep = launch(parse({"model": str(tiny_model), "team": f"{team}-r", "n": n, "games": games, "seed": seed},
+                       "r.toml"), record=True)
+    ref = play(radio=radio_parse("disc:0.5"))
+    np.testing.assert_array_equal(rep["traj"]["phi"], ref.traj["phi"])
+    assert rep["drops"].get("radio", 0) > 0 and "no_positions" not in rep["drops"]
+    assert rep["radio"]["configured"] is None  # the agents' own option, not the scenario's
+
+    pack = wire.pack_obs
+    monkeypatch.setattr(wire, "pack_obs", lambda *a: pack(*a[:7]))  # the simulator sends no team positions
+    rep = launch(parse({"model": str(tiny_model), "team": f"{team}-p", "n": n, "games": games, "seed": seed},
+                       "p.toml"), record=True)
+    steps = [g["steps"] for g in rep["results"][0]["per_game"]]
+    played = sum(int(rep["traj"]["d_alive"][:s, g].sum()) for g, s in enumerate(steps))  # (agent, tick) in play
+    assert rep["drops"].get("no_positions") == played
+    assert rep["drops"].get("radio", 0) == 0 and rep["missing_acts"] == {} and rep["malformed"] == 0
+    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
+    np.testing.assert_array_equal(rep["traj"]["phi"], play().traj["phi"])
