@@ -96,8 +96,9 @@ def fill(text: str) -> str:
     return text.format_map(Facts.__dict__) if "{" in text else text
 
 
-def ratio3(x: float | None) -> str:
-    return "" if x is None else f"{x:.3f}"
+def cell(x: float | None, fmt: str = ".3f") -> str:
+    """A figure as the tables print it; None (sim.report.ratio: the expert captured nothing) as "-"."""
+    return "-" if x is None else format(x, fmt)
 
 
 # ---- table kinds -------------------------------------------------------------------------------------------
@@ -142,7 +143,7 @@ class BySize:
             ns = [n for n in self.sizes if any(n in v for _, v in cols)]
         out = head([self.first] + [c.label for c, _ in cols], len(cols) + (not self.n_left))
         for n in ns:
-            out.append(row([n] + [format(v[n], c.fmt) if n in v else "" for c, v in cols]))
+            out.append(row([n] + [cell(v[n], c.fmt) if n in v else "" for c, v in cols]))
         if self.mean_row:
             out.append(row(["mean"] + [format(sum(v.values()) / len(v), c.fmt) for c, v in cols]))
         return out
@@ -187,7 +188,7 @@ class Sweep:
             for p in pts:
                 r = by_n(load(ln.pattern.format(p=p.key)))
                 ns = ln.sizes or p.sizes
-                cells.append(" / ".join(format(r[n], self.fmt) for n in ns) if all(n in r for n in ns) else "")
+                cells.append(" / ".join(cell(r[n], self.fmt) for n in ns) if all(n in r for n in ns) else "")
             if any(cells):
                 out.append(row([fill(c) for c in ln.cells] + cells))
         return out
@@ -372,7 +373,7 @@ def relay_ablation() -> list[str]:
     out = head(["psi hears, the step before"] + [f"R = {c.split('/')[0]}, n = {c.split('/')[1]}" for c in cols],
                len(cols))
     for v, cells in d["ratio"].items():
-        out.append(row([ABLATED.get(v, v)] + [ratio3(cells[c]) for c in cols]))
+        out.append(row([ABLATED.get(v, v)] + [cell(cells[c]) for c in cols]))
     return out
 
 
