@@ -4,10 +4,11 @@
 
 SPEC: {"team", "n", "games", "seed", "zenoh": {connect, config_file, mode, multicast}, "out",
 "cuts": [{"game", "step", "hub", "port", "ids", "away_steps"}]}. At (game, step) the hook takes the
-bridge port down (`ip -n HUB`: the hub namespace, reachable from here) and plays on; once the
-simulator's liveliness view has lost `ids` (the detection time) it plays `away_steps` more steps, then
-mends the port and waits until they are back and heard by every teammate. The report gets `cuts`: per cut,
-the detection and return times in seconds.
+bridge port down (`ip -n HUB`: the hub namespace, reachable from here) and plays on; at the first step
+whose start finds `ids` gone from the simulator's liveliness view (the detection: its step and time) it plays
+`away_steps` more steps, then mends the port and waits, within that step, until they are back and heard by
+every teammate. Steps, not seconds, decide when: the same outcome on a busy machine as on an idle one. The
+report gets `cuts`: per cut, the detection step, and the detection and return times in seconds (for the log).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -32,9 +32,14 @@ class Cuts:
 
     def __call__(self, svc: SimService, game: int, step: int) -> None:
         for c in list(self.live):
-            if "detect_s" in c and "mend_at" not in c:
-                c["mend_at"] = (game, step + c["away_steps"])
-            if c.get("mend_at") == (game, step) or c.get("mend_at", (game,))[0] != game:
+            if "mend_at" not in c:
+                with svc.cv:  # the leaves are applied to svc.alive under this lock, as they are logged
+                    gone = not set(c["ids"]) & svc.alive
+                if gone:
+                    c["detect_s"] = round(time.monotonic() - c["t_cut"], 3)
+                    c["detect_step"] = step
+                    c["mend_at"] = (game, step + c["away_steps"])
+            if c.get("mend_at") == (game, step) or game != c["game"]:  # its time, or its game is over
                 self.live.remove(c)
                 self.mend(svc, c)
         c = self.todo.pop((game, step), None)
@@ -42,17 +47,10 @@ class Cuts:
             self.cut(svc, c)
 
     def cut(self, svc: SimService, c: dict) -> None:
-        """Pull the cable and play on; a thread notes when the simulator sees the ids leave."""
+        """Pull the cable and play on; the steps after note when the simulator has seen the ids leave."""
         c["t_cut"] = time.monotonic()
         subprocess.run(["ip", "-n", c["hub"], "link", "set", c["port"], "down"], check=True)
         self.live.append(c)
-        threading.Thread(target=self._detect, args=(svc, c), daemon=True).start()
-
-    def _detect(self, svc: SimService, c: dict) -> None:
-        ids = set(c["ids"])
-        with svc.cv:
-            if svc.cv.wait_for(lambda: not ids & svc.alive, timeout=120):
-                c["detect_s"] = round(time.monotonic() - c["t_cut"], 3)
 
     def mend(self, svc: SimService, c: dict) -> None:
         t0 = time.monotonic()

@@ -139,7 +139,6 @@ def test_lockstep_across_hosts_by_multicast_scouting(net, tiny_model, team, tmp_
 # A cable cut is not a kill -9: no socket closes, so a session notices only when the peer's lease runs out
 # (zenoh's default: 10 s, keep-alives every lease/4). The test shortens it for every session.
 LEASE_MS = int(os.environ.get("AGENTNET_TEST_LEASE_MS", "2000"))
-LATE = 25  # steps a rejoin may take after the mend on a busy machine (seen: 6 under load)
 
 
 def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_path):
@@ -168,20 +167,23 @@ def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_
     assert all(g["steps"] > 20 for g in per_game[:2])  # both cut games went on past the return
     agent_cut, sim_cut = res["cuts"]
     assert agent_cut["ready"] and sim_cut["ready"]  # both came back, heard by every teammate
-    for c in (agent_cut, sim_cut):
-        assert c["detect_s"] is not None and 0.5 * LEASE_MS / 1000 < c["detect_s"] < 3 * LEASE_MS / 1000 + 2
+    for c in (agent_cut, sim_cut):  # no sooner than the lease allows (a busy machine only notices later)
+        assert c.get("detect_s") is not None and 0.5 * LEASE_MS / 1000 < c["detect_s"]
     ev = {(e["agent"], e["event"], e["game"]): e["step"] for e in res["events"] if e["event"] in ("join", "leave")
           and e.get("game", -1) >= 0}
     back3, back_all = ev[(3, "join", 0)], ev[(0, "join", 1)]
-    # the leave is noticed during a step's wait for actions; the simulator then plays the steps away and
-    # mends the cable. The logged leave may lag the detection by a step or two, and how many steps the
-    # rejoin takes after the mend depends on the machine's load: bound it loosely (LATE), not exactly.
+    # Counted in steps, whatever the machine's speed: a leave is logged at the step during which the
+    # simulator learns it; the start of that step or of the next finds it (the detection step); the simulator
+    # plays away_steps more and, at the start of that step, mends the cable and waits there until the agents
+    # are back, so their joins are logged at exactly that step.
     away0, away1 = cuts[0]["away_steps"], cuts[1]["away_steps"]
-    assert 5 <= ev[(3, "leave", 0)] and ev[(3, "leave", 0)] + away0 - 2 <= back3 <= ev[(3, "leave", 0)] + away0 + LATE
+    leave3 = ev[(3, "leave", 0)]
+    assert 5 <= leave3 and agent_cut["detect_step"] in (leave3, leave3 + 1)
+    assert back3 == agent_cut["detect_step"] + away0
     leaves = [ev[(i, "leave", 1)] for i in range(n)]
     assert all(5 <= lv < back_all and ev[(i, "join", 1)] == back_all for i, lv in enumerate(leaves))
     # the simulator plays the steps away once it has lost them all; their leaves may be logged apart
-    assert min(leaves) + away1 - 2 <= back_all <= max(leaves) + away1 + LATE
+    assert sim_cut["detect_step"] in (max(leaves), max(leaves) + 1) and back_all == sim_cut["detect_step"] + away1
     phi = np.asarray(res["phi"])  # (T+1, G, N): frame k is the state before step k
     assert np.all(phi[5:back3 + 1, 0, 3] == phi[5, 0, 3])  # the cut defender held, from the cut to its return
     assert np.all(phi[5:back_all + 1, 1, :] == phi[5, 1, :])  # with the simulator cut off, every defender held
