@@ -8,6 +8,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 import torch
+from conftest import REPO
 from typer.testing import CliRunner
 
 from agentnet.model import ModelError, load_model
@@ -180,7 +181,7 @@ def test_export_round_trip_matches_team_network(tmp_path, arch):
 def test_shipped_models_reexport_to_the_same_actions(name, tmp_path):
     """Each shipped folder, rebuilt from its manifest and the weights in its psi.pt / mu.pt and exported by
     today's code, gives exactly the shipped bytes and actions, batched and game by game."""
-    shipped = f"models/{name}"
+    shipped = REPO / "models" / name
     assert load_model(shipped).manifest["network"]  # still loads
     net = load_shipped(shipped)
     assert net.cfg.arch == ("deepsets" if name.endswith("deepsets") else "scan")
@@ -188,10 +189,10 @@ def test_shipped_models_reexport_to_the_same_actions(name, tmp_path):
 
 
 def test_shipped_check_sees_a_different_weight(tmp_path):
-    net = load_shipped("models/fov360-w1")
+    net = load_shipped(REPO / "models" / "fov360-w1")
     with torch.no_grad():
         net.scan.nu[-1].bias[0] += 0.5  # a nudge to one logit
-    assert not same_actions("models/fov360-w1", export_model(net, tmp_path), games=16)
+    assert not same_actions(REPO / "models" / "fov360-w1", export_model(net, tmp_path), games=16)
 
 
 def test_old_settings_are_read_and_removed_options_refused():
@@ -380,11 +381,12 @@ def test_bad_train_config(tmp_path):
 def test_defaults_are_the_shipped_recipe():
     """TrainConfig's defaults, so `trainer train --fov 360 --width 1`, are what models/fov360-w1 was first trained
     with (it was then fine-tuned on larger teams, --init: scripts/large_training.sh)."""
-    run = json.loads(open("models/fov360-w1/manifest.json").read())["training"]
+    manifest = json.loads((REPO / "models" / "fov360-w1" / "manifest.json").read_text())
+    run = manifest["training"]
     while "init" in run:
         run = run["init"]["training"]
     assert TrainConfig.from_dict(run["config"]) == TrainConfig()
-    assert Config.from_dict(json.loads(open("models/fov360-w1/manifest.json").read())["network"]) == Config()
+    assert Config.from_dict(manifest["network"]) == Config()
     out = CliRunner().invoke(app, ["train", "--help"], terminal_width=200).output
     assert "shipped recipe" in out and "--arch deepsets" in out
     assert all(f"--{f.name.replace('_', '-')}" in out for f in fields(TrainConfig))  # every setting is an option
