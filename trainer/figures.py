@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sim.expert import expert_actions  # noqa: E402
+from sim.link import TICK_MS  # noqa: E402
 from sim.observe import visible  # noqa: E402
 from trainer.evaluate import BASELINES  # noqa: E402
 
@@ -171,7 +172,7 @@ def _save_panels(fig, panels: list, path: Path) -> Path:
 def plot_latency(results: list[dict], path: Path) -> Path:
     """Captures / expert against message latency (in ms and ticks), one panel per team size, one line per model."""
     lines: dict[str, dict[int, list]] = {}
-    tick = 20.0
+    tick = TICK_MS  # a results file without tick_ms played the default
     for r in results:
         name = r["_file"][len("latency_"):].rsplit("_", 1)[0]
         tick = r.get("tick_ms") or tick
