@@ -361,6 +361,24 @@ def baselines() -> list[str]:
     return out
 
 
+def bench_record() -> list[str]:
+    """benchmarks/bench_record.py: the same launch with and without --record, round by round."""
+    d = load("bench:bench_record")
+    if not d:
+        return []
+    out = head(["round", "order", "plain steps/s", "recorded steps/s", "ratio", "agents' CPU ms/step, plain / recorded",
+                "writer CPU ms/step", "bag"], 0)
+    for i, r in enumerate(d["rounds"], 1):
+        p, rec = r["plain"], r["recorded"]
+        bag = rec["bag"]
+        out.append(row([i, " then ".join(r["order"]), f"{p['steps_per_s']:.1f}", f"{rec['steps_per_s']:.1f}",
+                        f"{r['ratio']:.3f}",
+                        f"{p['cpu_ms_per_step']['agents']:.2f} / {rec['cpu_ms_per_step']['agents']:.2f}",
+                        f"{bag['writer_ms_per_step']:g}",
+                        f"{bag['files']} files, {bag['messages']:,} messages, {bag['mb']:.2f} MB"]))
+    return out
+
+
 ABLATED = {"relay": "every message that arrived (as shipped)", "own only": "its own message only", "nothing": "nothing"}
 
 
@@ -510,6 +528,7 @@ TABLES = [
           Sweep(("variant", "results file", "steps"), [Line((what, f"`{f}.json`", steps), f)
                                                        for f, what, steps in VARIANTS], FOUR, right=5)),
     Table("policy-cost", "benchmarks/bench_policy.py: one agent's psi + mu call at 15 vs 15.", Custom(policy_cost)),
+    Table("bench-record", "benchmarks/bench_record.py: what recording costs, round by round.", Custom(bench_record)),
     Table("cores", "The scan cores side by side: fit with exact teammate angles and the cost of a call.",
           Custom(cores)),
     Table("shipped", "The shipped models: architecture, training command, steps and time.", Custom(shipped)),
