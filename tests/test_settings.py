@@ -161,3 +161,22 @@ def test_a_launch_without_max_age_plays_trainer_evals_games_without_it(tiny_mode
     assert r.exit_code == 0, r.output
     res = json.loads((tmp_path / "e.json").read_text())
     assert [g["policy"] for g in res["results"][0]["per_game"]] == [g["policy"] for g in run["results"][0]["per_game"]]
+
+
+def test_launch_link_options_replace_the_scenarios_fields_or_say_why_not(tiny_model):
+    """`agentnet launch --drop P` replaces [link].drop; a value outside LinkSpec's rule, or a field the scenario
+    sweeps, is refused before anything starts."""
+    sweep = "scenarios/drop-sweep.toml"
+    r = CliRunner().invoke(agentnet_app, ["launch", sweep, "--model", str(tiny_model), "--drop", "0.1"])
+    assert r.exit_code == 2 and "--drop: scenarios/drop-sweep.toml sweeps drop" in r.output
+    r = CliRunner().invoke(agentnet_app, ["launch", sweep, "--model", str(tiny_model), "--burst", "0.5"])
+    assert r.exit_code == 2 and "--burst must be >= 1 messages, got 0.5" in r.output
+
+
+def test_eval_checks_are_the_declared_rules():
+    r = CliRunner().invoke(trainer_app, ["eval", "--model", "expert", "--games", "0", "--fov", "90", "--drop", "2"])
+    assert r.exit_code == 2
+    assert "--drop must be in [0, 1], got 2.0" in r.output
+    r = CliRunner().invoke(trainer_app, ["eval", "--model", "expert", "--games", "0", "--fov", "90"])
+    assert r.exit_code == 2
+    assert "--games must be >= 1, got 0" in r.output and "--fov must be one of 360, 180, got 90" in r.output
