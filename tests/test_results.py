@@ -189,3 +189,16 @@ def test_write_results_stamps_and_keeps_a_stamp(tmp_path):
     assert d["provenance"]["command"] == "trainer eval"
     again = write_results(tmp_path / "b.json", d)
     assert json.loads(again.read_text())["provenance"] == d["provenance"]
+
+
+def test_a_training_run_manifest_carries_its_provenance(tmp_path):
+    import torch
+
+    from trainer.train import TrainConfig, train
+
+    torch.set_num_threads(1)
+    cfg = TrainConfig(arch="deepsets", bearing_loss=0.0, iters=2, batch=8, dagger=0, n_max=3, probe_every=0,
+                      hidden=12, feat=12, layers=2)
+    train(cfg, tmp_path, show_progress=False, command="trainer train --iters 2")
+    p = json.loads((tmp_path / "manifest.json").read_text())["provenance"]
+    assert p["command"] == "trainer train --iters 2" and PROVENANCE_KEYS <= set(p) and "recovered" not in p
