@@ -361,6 +361,29 @@ def baselines() -> list[str]:
     return out
 
 
+# label, section of bench_sim.json, contender, its time over the first one's (the key, or None: no column)
+SIM_SPEED = [("`sim.expert.assign`, one call on all {states:,} states", "assign_9v9", "assign", "time_over_assign"),
+             ("plain per-state loop: closed-form values, `scipy.optimize.linear_sum_assignment`, no heading",
+              "assign_9v9", "plain_loop", "time_over_assign"),
+             ("`sim.expert.expert_actions` (matching and heading), one call", "expert_labels_9v9", "expert_actions",
+              None),
+             ("per-state loop with the heading (`solve`, `linear_sum_assignment`, `heading`, `chase`)",
+              "expert_labels_9v9", "loop", None)]
+
+
+def bench_sim() -> list[str]:
+    """benchmarks/bench_sim.py: the matching and the expert's labels, wall and CPU time per state."""
+    d = load("bench:bench_sim")
+    if not d:
+        return []
+    out = head(["measurement", "wall µs/state", "CPU µs/state", "time / one `assign` call"], 3)
+    for label, sec, who, over in SIM_SPEED:
+        r = d[sec][who]
+        out.append(row([label.format(states=d[sec]["states"]), r["us_per_state"], r["cpu_us_per_state"],
+                        f"{r[over]:.2f}" if over else ""]))
+    return out
+
+
 def bench_record() -> list[str]:
     """benchmarks/bench_record.py: the same launch with and without --record, round by round."""
     d = load("bench:bench_record")
@@ -528,6 +551,7 @@ TABLES = [
           Sweep(("variant", "results file", "steps"), [Line((what, f"`{f}.json`", steps), f)
                                                        for f, what, steps in VARIANTS], FOUR, right=5)),
     Table("policy-cost", "benchmarks/bench_policy.py: one agent's psi + mu call at 15 vs 15.", Custom(policy_cost)),
+    Table("bench-sim", "benchmarks/bench_sim.py: the expert's matching and labels, per state.", Custom(bench_sim)),
     Table("bench-record", "benchmarks/bench_record.py: what recording costs, round by round.", Custom(bench_record)),
     Table("cores", "The scan cores side by side: fit with exact teammate angles and the cost of a call.",
           Custom(cores)),
