@@ -144,6 +144,9 @@ GOLDEN = {0.0: "9dbd0d116f3cadd4e900b12a7a922ff4dca34672521c6c949a548b0d2aca3361
           1e9: "62cf20a23502cfe5eb35d289095610b5a71b35f1f46660ea42846647c8b13c90"}
 
 
+ONE_WORKER = pytest.mark.xdist_group("record-fixed-bags")  # the tests of fixed_bags: it is then built once
+
+
 @pytest.fixture(scope="module")
 def fixed_bags(tmp_path_factory) -> dict[float, tuple[Path, dict]]:
     """The fixed run recorded through the real pipe and writer process, a file per step and a file per game:
@@ -157,6 +160,7 @@ def fixed_bags(tmp_path_factory) -> dict[float, tuple[Path, dict]]:
     return out
 
 
+@ONE_WORKER
 @pytest.mark.parametrize("flush_s", [0.0, 1e9], ids=["a-file-per-step", "a-file-per-game"])
 def test_a_fixed_run_gives_the_same_bag_bytes(fixed_bags, flush_s):
     bag, res = fixed_bags[flush_s]
@@ -166,6 +170,7 @@ def test_a_fixed_run_gives_the_same_bag_bytes(fixed_bags, flush_s):
     assert _sha256(bag) == GOLDEN[flush_s]
 
 
+@ONE_WORKER
 def test_the_mapping_is_the_writers_without_the_pipe(fixed_bags):
     """ros_messages.RunMessages alone, fed the frames the Recorder sends, emits exactly the messages the
     bag holds, in the same order: what a live ROS 2 publisher would send."""
@@ -236,9 +241,10 @@ def test_recorded_launch_holds_the_games_and_every_link_decision(tiny_model, tea
     faults = [{"kind": "kill", "agent": 1, "game": 1, "step": 10}, {"kind": "restart", "agent": 1, "game": 1,
                                                                       "step": 30}]
     # max_age 1: a message delayed 2 +- 2 ms is read one 20 ms tick later (code 1), so the team plays with
-    # its messages. 60 steps a game keep the run short; the faults fall inside.
+    # its messages. 60 steps a game keep the run short, with the faults inside; two processes start faster
+    # than three, and agent 1 still has one of its own to be killed and restarted.
     sc = parse({"model": str(tiny_model), "team": team, "n": 3, "games": 2, "seed": 4, "faults": faults,
-                "max_age": 1, "max_steps": 60,
+                "max_age": 1, "max_steps": 60, "processes": [[0, 2], [1]],
                 "link": {"drop": 0.3, "latency_ms": 2.0, "jitter_ms": 2.0, "duplicate": 0.1}}, "rec.toml")
     bag = tmp_path / "bag"
     rep = launch(sc, record=True, bags=bag)
@@ -319,7 +325,7 @@ def test_recorded_launch_holds_the_games_and_every_link_decision(tiny_model, tea
 @pytest.mark.usefixtures("no_leaks")
 def test_a_recorded_sweep_makes_a_bag_per_point_and_replays(tiny_model, team, tmp_path):
     sc = parse({"model": str(tiny_model), "team": team, "n": 2, "games": 2, "seed": 3, "max_steps": 40,
-                "sweep": {"drop": [0.0, 0.6]}}, "sweep.toml")
+                "agents_per_process": 2, "sweep": {"drop": [0.0, 0.6]}}, "sweep.toml")
     bags = tmp_path / "bags"
     rep = launch(sc, record=True, bags=bags)
     assert sorted(os.listdir(bags)) == ["drop-0.0", "drop-0.6"]
@@ -360,6 +366,7 @@ def _limit_file_size(limit: int):
     return set_limit
 
 
+@ONE_WORKER
 def test_a_full_disk_stops_the_recording_and_keeps_every_closed_file(fixed_bags, tmp_path, monkeypatch):
     whole, full = fixed_bags[1e9][0], tmp_path / "bag"
     first, second = (whole / "bag_0.mcap").stat().st_size, (whole / "bag_1.mcap").stat().st_size
@@ -378,6 +385,7 @@ def test_a_full_disk_stops_the_recording_and_keeps_every_closed_file(fixed_bags,
     assert [(g["game"], g["steps"], g["complete"]) for g in b["games"]] == [(0, 6, True)]
 
 
+@ONE_WORKER
 def test_a_malformed_frame_stops_the_recording_with_a_readable_bag(fixed_bags, tmp_path):
     """The fixed run's two malformed agent records are counted and skipped (the golden bag holds the rest);
     a frame the writer cannot read at all stops the recording, and the bag keeps what came before it."""
@@ -408,7 +416,8 @@ def test_an_unwritable_target_is_named_in_the_error(tmp_path):
 @pytest.mark.usefixtures("no_leaks")
 def test_a_launch_whose_recording_fails_plays_its_games(tiny_model, team, tmp_path):
     (tmp_path / "file").write_text("")
-    sc = parse({"model": str(tiny_model), "team": team, "n": 2, "games": 2, "seed": 5, "max_steps": 30},
+    sc = parse({"model": str(tiny_model), "team": team, "n": 2, "games": 2, "seed": 5, "max_steps": 30,
+                "agents_per_process": 2},
                "unwritable.toml")
     rep = launch(sc, record=True, bags=tmp_path / "file" / "bag")
     assert rep["bag"]["error"].startswith("NotADirectoryError: ")
@@ -433,7 +442,7 @@ def _running(pid: int) -> bool:
 
 def test_the_simulator_killed_alone_leaves_the_writer_to_close_the_bag(tiny_model, team, tmp_path):
     sc = tmp_path / "long.toml"
-    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 2\ngames = 50\n')
+    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 2\ngames = 50\nagents_per_process = 2\n')
     bag = tmp_path / "bag"
     p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--record", str(bag)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
