@@ -177,7 +177,9 @@ class WorldCdr:
             struct.pack_into("<i", self.template, off, M.ADD)
         self.ADD, self.DELETE = M.ADD, M.DELETE
 
-    def fill(self, stamp: int, text: str, dx, dy, d_alive, p, i_alive) -> bytes:
+    def fill(self, stamp: int, text: str, dx: np.ndarray, dy: np.ndarray, d_alive: np.ndarray, p: np.ndarray,
+             i_alive: np.ndarray) -> bytes:
+        """The message at `stamp` (ns): defender k at (dx[k], dy[k]), intruder j at p[j]; DELETE for those out."""
         b = bytearray(self.template)
         sec, nsec = stamp // 10**9, stamp % 10**9
         for o in self.sec:

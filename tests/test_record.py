@@ -202,6 +202,14 @@ def test_the_mapping_is_the_writers_without_the_pipe(fixed_bags):
     assert sorted(emitted, key=lambda m: m[1]) == written  # a stable sort: the order within a stamp is kept
 
 
+def test_the_mapping_imports_nothing_of_the_bag():
+    """A live ROS 2 publisher imports the mapping without the pipe, the writer or the bag's files."""
+    code = ("import sys, agentnet.ros_messages; "
+            "print(sorted(m for m in sys.modules if m in ('agentnet.record', 'agentnet.splitbag')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
 def test_the_old_import_names_still_work():
     """Callers import from agentnet.record; the split modules define the names."""
     assert record.WorldCdr is rosbags_fast.WorldCdr and record.cdr_array is rosbags_fast.cdr_array
