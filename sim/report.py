@@ -1,9 +1,10 @@
 """The results format (docs/design.md, section 7), written in one place.
 
-`trainer eval`, `agentnet sim / launch / demo`, training's run manifest and the benchmarks all build their
-per-size entries with `size_entry` and stamp their files with `provenance` (through `write_results`), so a
-file says how it was made whoever wrote it. This module sits in `sim` because it is the one layer both the
-trainer and the runtime may import; it uses the standard library only.
+`trainer eval` and `agentnet sim / launch / demo` build their per-size entries with `size_entry` (one ratio
+rule) and write through `write_results`; those, training's run manifest, the benchmarks and the scripts that
+write results/ stamp their files with `provenance`, so a file says how it was made whoever wrote it. This
+module sits in `sim` because it is the one layer both the trainer and the runtime may import; it uses the
+standard library only.
 """
 
 from __future__ import annotations
