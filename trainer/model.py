@@ -54,9 +54,8 @@ class Config:
 
     arch: str = option("scan", "scan: the items in bearing order through a bidirectional GRU (the shipped "
                        "network); deepsets: the paper's network, one sum over the received messages.", choices=ARCHS)
-    fov: int = option(360, "Field of view in degrees: 360 or 180.", choices=FOVS)
-    width: int = option(1, f"Message width w, bytes per message: 0..{MAX_WIDTH} (0: no communication).", min=0,
-                        max=MAX_WIDTH)
+    fov: int = option(360, "Field of view in degrees.", choices=FOVS)
+    width: int = option(1, "Message width w, bytes per message (0: no communication).", min=0, max=MAX_WIDTH)
     comm_dropout: float = option(0.0, "Drop each received teammate message with this probability in training, "
                                  "as a lossy link would.", min=0.0, lt=1.0)
     hidden: int = option(128, "Hidden layer size of every module.", min=1)

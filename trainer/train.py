@@ -29,10 +29,12 @@ from sim.link import DELIVER, RELAY, STALE, Inbox, LinkSpec, TeamLinks, train_dr
 from sim.radio import TeamRadio, parse
 from sim.report import provenance
 from sim.rollout import play
+from sim.settings import declared, like, option
+from sim.ticks import Ticks
 from trainer.data import Pool, label, past_obs, random_states, size_weights, visited
 from trainer.evaluate import team_policy
 from trainer.export import Mu, export_model, load_shipped, psi_of
-from trainer.model import Config, TeamNet, option, param_count
+from trainer.model import Config, TeamNet, param_count
 
 
 @dataclass
@@ -71,11 +73,13 @@ class TrainConfig(Config):
                              "and each training group its own, uniform). DAgger games play with it, and their "
                              "states are trained on what each teammate said when its freshest arrived "
                              "message was sent (sim.link, as `trainer eval --latency-ms`). Empty: none.")
-    jitter_ms: float = option(0.0, "With --latency-ms: each message's delay is uniform in latency +- jitter.",
-                              min=0.0)
-    tick_ms: float = option(20.0, "With --latency-ms: how long a step stands for, so a delay counts in ticks.",
-                            gt=0.0)
-    max_age: int = option(10, "With --latency-ms: the oldest message an agent reads, in steps.", min=0)
+    # The link's and the ticks' own declarations (sim.link.LinkSpec, sim.ticks.Ticks), with training's words.
+    jitter_ms: float = like(declared(LinkSpec, "jitter_ms"), help="With --latency-ms: each message's delay is "
+                            "uniform in latency +- jitter.")
+    tick_ms: float = like(declared(Ticks, "tick_ms"), help="With --latency-ms: how long a step stands for, so a "
+                          "delay counts in ticks.")
+    max_age: int = like(declared(Ticks, "max_age"), 10, "With --latency-ms: the oldest message an agent reads, "
+                        "in steps.")
     init: str = option("", "Start from this model folder's weights (fine-tuning; the network settings must "
                        "match). DAgger's first round is then at step 0, from the model's own games.")
 
@@ -128,8 +132,9 @@ def latency_range(text: str) -> tuple[float, float]:
         lo, hi = float(lo), float(hi or lo)
     except ValueError:
         raise ValueError(f"--latency-ms must be L or LO-HI in ms, like 100 or 0-200; got {text!r}") from None
-    if not (0 <= lo <= hi <= 60_000):
-        raise ValueError(f"--latency-ms must be 0 <= LO <= HI <= 60000 ms; got {text!r}")
+    top = declared(LinkSpec, "latency_ms").metadata["max"]  # the link's own limit
+    if not (0 <= lo <= hi <= top):
+        raise ValueError(f"--latency-ms must be 0 <= LO <= HI <= {top:g} ms; got {text!r}")
     return lo, hi
 
 
