@@ -11,6 +11,12 @@ from pathlib import Path
 
 import pytest
 
+# One OpenMP thread per process that runs torch (this one, each xdist worker, and, inherited, every CLI child
+# and spawned eval worker; the agents set it themselves): the suite's networks are tiny, and a team of threads
+# per process busy-waits against the other worker's on 2 cores (test_manifest_records_the_probes on a busy
+# machine: 29 s of wall time with 2 threads, 11 s with 1). Set before torch loads; a caller's setting wins.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 # The repository: tests read models/ and docs/ through it, whatever folder pytest runs from.
 REPO = Path(__file__).resolve().parents[1]
 
@@ -204,3 +210,35 @@ def no_leaks():
     while _listening_inodes() - before and time.monotonic() < deadline:
         time.sleep(0.1)
     assert _listening_inodes() - before == set(), "listening sockets left open"
+
+
+# The slowest tests first (seconds on the CI machine, one worker): pytest-xdist deals tests out in collection
+# order, so one of these dealt last would run alone at the end while the other core idles. Only the order
+# changes; a test missing from here (renamed) just keeps its place.
+SLOW_FIRST = (
+    "test_trainer_figures.py::test_eval_json_then_figures",  # 82
+    "test_trainer.py::test_tiny_scan_trains_and_learns_a_bearing",  # 44
+    "test_trainer.py::test_eval_jobs_play_the_same_games",  # 43
+    "test_runtime_container.py::test_grouped_lockstep_plays_trainer_eval_games",  # 4 x 15-25
+    "test_trainer.py::test_manifest_records_the_probes",  # 37
+    "test_radio.py::test_lockstep_with_radio_and_relays_plays_trainer_evals_games",  # 25
+    "test_radio.py::test_agentnet_run_radio_and_its_no_positions_fallback",
+    "test_secure.py::",  # one worker plays the module's launch (22) for every test of it
+    "test_runtime_launch.py::test_kill_restart_and_join",  # 24
+    "test_runtime_cli.py::test_demo_with_a_tiny_model",  # 20
+    "test_record.py::test_recorded_launch_holds_the_games_and_every_link_decision",  # 19
+    "test_trainer.py::test_stale_fine_tuning_starts_from_a_model",  # 19
+    "test_link_model.py::test_lockstep_with_bursty_drop_plays_trainer_evals_games",  # 17
+    "test_runtime_cli.py::test_realtime_max_age",  # 15
+    "test_runtime_launch.py::test_bursty_delayed_duplicated_links",  # 15
+    "test_runtime_launch.py::test_interrupted_launch_leaves_no_process",  # 2 x 14
+    "test_netns.py::",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        nodeid = item.nodeid.split("/")[-1]
+        return next((k for k, s in enumerate(SLOW_FIRST) if nodeid.startswith(s)), len(SLOW_FIRST))
+
+    items.sort(key=rank)  # stable: the rest keep pytest's order

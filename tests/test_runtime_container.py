@@ -127,21 +127,39 @@ def counters(traj_alive: np.ndarray, steps: list[int]) -> tuple[np.ndarray, np.n
 
 
 @pytest.mark.usefixtures("no_leaks")
-@pytest.mark.parametrize("processes", [[[0, 1, 2, 3]], [[0, 1], [2, 3]], [[0, 2], [3], [1]]],
-                         ids=["1x4", "2x2", "mixed"])
+@pytest.mark.parametrize("processes", [None, [[0, 1, 2, 3]], [[0, 1], [2, 3]], [[0, 2], [3], [1]]],
+                         ids=["4x1", "1x4", "2x2", "mixed"])
 def test_grouped_lockstep_plays_trainer_eval_games(tiny_model, team, processes):
+    """Every grouping, the launcher's default of one agent per process (4x1) included: trainer eval's games on
+    clean links, the links' seeded draws on lossy ones (a 30 % drop, measured), and the run's counters. (This
+    took over test_runtime_launch's test_lockstep_reproduces_trainer_eval_and_drop_is_measured, which was the
+    4x1 case on 4 games: every check of it is here, for every grouping.)"""
     n, games, seed = 4, 3, 5
-    rep = launch(scenario(tiny_model, team, n=n, games=games, seed=seed, processes=processes,
-                          sweep={"drop": [0.0, 0.3]}), record=True)
+    grouping = {"processes": processes} if processes else {}
+    groups = processes or [[i] for i in range(n)]
+    rep = launch(scenario(tiny_model, team, n=n, games=games, seed=seed, sweep={"drop": [0.0, 0.3]}, **grouping),
+                 record=True)
     clean, lossy = rep["runs"]
     m = load_model(tiny_model)
     ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True)
     per = clean["results"][0]["per_game"]
     assert [g["policy"] for g in per] == ref.captures.tolist()
-    (ev,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)  # trainer eval: its own expert rollouts
-    assert [(g["expert"], g["policy"]) for g in per] == [(g["expert"], g["policy"]) for g in ev["per_game"]]
-    assert [g["expert"] for g in per] == list(reference_expert(n, seed, games))  # the plain solver's expert
+    # Both columns against `trainer eval --model DIR` on the same games (trainer.evaluate, its own rollouts of the
+    # expert and of the learned team) ...
+    (ev,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)
+    cols = [(g["index"], g["expert"], g["policy"]) for g in per]
+    assert cols == [(g["index"], g["expert"], g["policy"]) for g in ev["per_game"]]
+    assert clean["results"][0]["expert_captures"] == pytest.approx(ev["expert_captures"])
+    # ... and the expert column against an expert computed another way (the plain reference solver, game by game)
+    assert [g["expert"] for g in per] == list(reference_expert(n, seed, games))
+    assert clean["traj"]["phi"].shape == ref.traj["phi"].shape
     np.testing.assert_array_equal(clean["traj"]["phi"], ref.traj["phi"])  # step for step
+    for r in (clean, lossy):
+        assert r["width"] == 2 and r["bytes_per_msg"] <= 2 + 6
+        assert r["msgs_sent"] > 0 and r["steps_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0
+        assert r["malformed"] == 0 and r["missing_acts"] == {}
+    assert clean["link"]["measured_drop_rate"] == 0.0 and clean["missed_action_share"] == 0.0
+    assert clean["warnings"] == []
     # Each hosted agent is its own agent in the report: its own counters, the same as in a process of its own.
     sent, heard = counters(ref.traj["d_alive"], [g["steps"] for g in per])
     agents = clean["agents"]
@@ -152,17 +170,19 @@ def test_grouped_lockstep_plays_trainer_eval_games(tiny_model, team, processes):
     assert clean["drops"] == {} and clean["missing_acts"] == {}
     # ... and only its process field tells who shares a process.
     hosts = sorted(sorted(ids) for ids in clean["processes"].values())
-    assert hosts == sorted(sorted(g) for g in processes)
+    assert hosts == sorted(sorted(g) for g in groups)
     for ids in clean["processes"].values():
         assert len({agents[str(i)]["process"] for i in ids}) == 1
     # Lossy links: each receiver's own seeded draws (sim.link), wherever it runs, as trainer eval draws them.
     ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
                   link=LinkSpec(drop=0.3))
     np.testing.assert_array_equal(lossy["traj"]["phi"], ref.traj["phi"])
-    assert 0.2 < lossy["link"]["measured_drop_rate"] < 0.4
+    ln = lossy["link"]
+    assert ln["configured_drop_rate"] == pytest.approx(0.3)
+    assert abs(ln["measured_drop_rate"] - 0.3) < 4 * (0.3 * 0.7 / ln["offered"]) ** 0.5  # 4 sigma
     assert lossy["malformed"] == 0 and lossy["missing_acts"] == {}
     assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
-    assert rep["scenario"]["processes"] == [sorted(g) for g in processes]
+    assert rep["scenario"]["processes"] == [sorted(g) for g in groups]
     assert rep["rss_mb"]["agents"] > 0
 
 

@@ -9,56 +9,20 @@ import threading
 import time
 
 import msgpack
-import numpy as np
 import pytest
-from conftest import agents_of, reference_expert
+from conftest import agents_of
 
 from agentnet import wire
 from agentnet.launcher import launch
-from agentnet.model import load_model
 from agentnet.report import summary
 from agentnet.scenario import parse
 from agentnet.zconf import ZenohOptions, open_session
-from sim.rollout import rollout
-from trainer.evaluate import evaluate, team_policy
 
 pytestmark = pytest.mark.usefixtures("no_leaks")
 
 
 def scenario(model, team, **kw):
     return parse({"model": str(model), "team": team, **kw}, f"{team}.toml")
-
-
-def test_lockstep_reproduces_trainer_eval_and_drop_is_measured(tiny_model, team):
-    n, games, seed = 4, 4, 5
-    rep = launch(scenario(tiny_model, team, n=n, games=games, seed=seed, sweep={"drop": [0.0, 0.3]}), record=True)
-    clean, lossy = rep["runs"]
-    m = load_model(tiny_model)
-    ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True)
-    got = [g["policy"] for g in clean["results"][0]["per_game"]]
-    assert got == ref.captures.tolist()
-    T = ref.traj["phi"].shape[0]
-    assert clean["traj"]["phi"].shape == ref.traj["phi"].shape
-    np.testing.assert_array_equal(clean["traj"]["phi"][:T], ref.traj["phi"])
-    # Both columns against `trainer eval --model DIR` on the same games (trainer.evaluate, its own rollouts of the
-    # expert and of the learned team): not the simulator's own expert call again.
-    (ev,) = evaluate(team_policy(m.psi, m.mu), m.fov, [n], games, seed)
-    cols = [(g["index"], g["expert"], g["policy"]) for g in clean["results"][0]["per_game"]]
-    assert cols == [(g["index"], g["expert"], g["policy"]) for g in ev["per_game"]]
-    assert clean["results"][0]["expert_captures"] == pytest.approx(ev["expert_captures"])
-    # ... and the expert column against an expert computed another way (the plain reference solver, game by game)
-    assert [g["expert"] for g in clean["results"][0]["per_game"]] == list(reference_expert(n, seed, games))
-    for r in (clean, lossy):
-        assert r["width"] == 2 and r["bytes_per_msg"] <= 2 + 6
-        assert r["msgs_sent"] > 0 and r["steps_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0
-        assert r["malformed"] == 0 and r["missing_acts"] == {}
-    assert clean["link"]["measured_drop_rate"] == 0.0 and clean["drops"] == {}
-    ln = lossy["link"]
-    sigma = (0.3 * 0.7 / ln["offered"]) ** 0.5
-    assert ln["configured_drop_rate"] == pytest.approx(0.3)
-    assert abs(ln["measured_drop_rate"] - 0.3) < 4 * sigma
-    assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
-    assert clean["missed_action_share"] == 0.0 and clean["warnings"] == []
 
 
 def test_realtime_run_that_misses_its_ticks_says_so(tiny_model, team):
