@@ -195,8 +195,8 @@ class Agent:
             mode = m.get("mode", "lockstep")
             if mode not in ("lockstep", "realtime"):
                 raise ValueError(f"mode {mode!r}")
-            proto = Protocol(mode, float(m.get("comm_deadline_ms", 500)) / 1000.0, int(m.get("max_age", 0)),
-                             float(m.get("tick_ms", 20.0)))
+            proto = Protocol(mode, float(m.get("comm_deadline_ms", 500)) / 1000.0,
+                             int(m.get("max_age", Protocol.max_age)), float(m.get("tick_ms", Protocol.tick_ms)))
             if not proto.tick_ms > 0 or proto.max_age < 0:
                 raise ValueError(f"tick_ms {proto.tick_ms}, max_age {proto.max_age}")
             base = LinkSpec.from_dict({**self.cli_link.to_dict(), **m.get("link", {})}, "ctl.link")

@@ -489,6 +489,8 @@ class SimService:
             "team": c.team,
             "mode": c.mode,
             "rate_hz": c.rate_hz if c.mode == "realtime" else None,
+            "tick_ms": c.tick_ms,
+            "max_age": played_age(c, self.link, self.links),  # as played: auto resolved
             "results": [size_entry(c.n, per_game)],
             "steps": steps_total,
             "steps_per_s": steps_total / play_s if play_s > 0 else None,

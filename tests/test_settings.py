@@ -151,7 +151,7 @@ def test_a_launch_without_max_age_plays_trainer_evals_games_without_it(tiny_mode
                        f"{team}.toml"), record=True)
     m = load_model(tiny_model)
     age = LinkSpec(**link).read_age(None, 20.0)
-    assert age == 4
+    assert age == 4 and run["max_age"] == age and run["tick_ms"] == 20.0  # the report says what was played
     ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
                   link=LinkSpec(**link), tick_ms=20.0, max_age=age)
     np.testing.assert_array_equal(run["traj"]["phi"], ref.traj["phi"])
