@@ -214,11 +214,14 @@ def test_ports_are_read_from_the_listening_process_itself():
         p.wait(30)
 
 
-def test_a_router_that_cannot_start_fails_the_launch_at_once(tiny_model, team, tmp_path):
+def test_a_router_that_cannot_start_fails_the_launch_at_once(tiny_model, team, tmp_path, monkeypatch):
     """A router that exits (here: a monitor port it must listen on is taken) is reported with its log, at once:
-    the error says it exited, not that it did not listen within the start-up limit."""
+    with a start-up limit of an hour, a launcher that waited for it would run into the test's own timeout."""
     import socket
 
+    import agentnet.launcher as launcher
+
+    monkeypatch.setattr(launcher, "ROUTER_START_S", 3600.0)
     held = socket.socket()  # bound, not listening: connections are refused and the router cannot bind it
     held.bind(("127.0.0.1", 0))
     ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
