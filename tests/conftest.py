@@ -199,7 +199,9 @@ def _listening_inodes() -> set[str]:
 
 @pytest.fixture
 def no_leaks():
-    """Fails the test if it leaves agent processes or listening sockets behind."""
+    """Fails the test if it leaves agent processes or listening sockets behind. Both are this process's own (its
+    children, its sockets): under pytest-xdist, each worker's, so a test running on another worker at the same
+    time never counts, and every test of this worker still does."""
     before = _listening_inodes()
     yield
     deadline = time.monotonic() + 5

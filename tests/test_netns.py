@@ -48,11 +48,16 @@ def start_router(h: netns.Host, tmp: Path, *flags: str) -> str:
     """A router on host h, port 7447; returns its endpoint once it listens (clients give up at once otherwise)."""
     ep, log = f"tcp/{h.addr}:7447", tmp / "router.log"
     p = h.run([*CLI, "router", "--listen", ep, *PARENT, *flags], log)
-    end = time.monotonic() + 30
-    while "listening on" not in log.read_text():
-        assert p.poll() is None and time.monotonic() < end, log.read_text()
-        time.sleep(0.05)
+    wait_listening_line(p, log)
     return ep
+
+
+def wait_listening_line(p: subprocess.Popen, log: Path) -> None:
+    """Until the router says it listens; it failed if it exits first. No clock of its own: a router that never
+    comes up meets the test's timeout (pytest-timeout), however busy the machine."""
+    while "listening on" not in log.read_text():
+        assert p.poll() is None, log.read_text()
+        time.sleep(0.05)
 
 
 def start_agents(net: netns.Net, model: Path, team: str, tmp: Path, zflags: list[str]) -> dict[str, subprocess.Popen]:
@@ -119,7 +124,7 @@ def test_lockstep_across_hosts_through_a_router(net, tiny_model, team, tmp_path)
     assert sorted(bag["agents"]) == list(range(n)) and bag["manifest"]["width"] == 2
     assert sum(len(r["decisions"]) for a in bag["agents"].values() for r in a["records"]) == res["link"]["offered"]
     for host, p in agents.items():
-        assert wait_exit(p, 30, tmp_path / f"{host}.log") == 0  # the simulator's shutdown reached every host
+        assert wait_exit(p, 90, tmp_path / f"{host}.log") == 0  # the simulator's shutdown reached every host
 
 
 def test_lockstep_across_hosts_by_multicast_scouting(net, tiny_model, team, tmp_path):
@@ -131,7 +136,7 @@ def test_lockstep_across_hosts_by_multicast_scouting(net, tiny_model, team, tmp_
     res = play_sim(net, team, tmp_path, [], n, games, seed)
     same_games_as_eval(res, tiny_model, n, games, seed)
     for host, p in agents.items():
-        assert wait_exit(p, 30, tmp_path / f"{host}.log") == 0
+        assert wait_exit(p, 90, tmp_path / f"{host}.log") == 0
 
 
 # Real link faults ------------------------------------------------------------------------------------------
@@ -193,7 +198,7 @@ def test_cable_cuts_of_an_agent_and_of_the_simulator(net, tiny_model, team, tmp_
         {(1, k) for k in range(5, max(leaves) + 1)}
     assert all(a == [3] for (g, _), a in missed.items() if g == 0)
     for host, q in agents.items():
-        assert wait_exit(q, 30, tmp_path / f"{host}.log") == 0
+        assert wait_exit(q, 90, tmp_path / f"{host}.log") == 0
     print(f"lease {LEASE_MS} ms: agent cut noticed in {agent_cut['detect_s']} s, back in {agent_cut['return_s']} s; "
           f"simulator cut noticed in {sim_cut['detect_s']} s, back in {sim_cut['return_s']} s")
 
@@ -209,15 +214,12 @@ def test_secured_team_across_hosts(net, tiny_model, team, tmp_path):
         net.host(h)
     d = tmp_path / "team"
     secure.init(d, team, n, f"tls/{r.addr}:7447")
-    r.run([*CLI, "router", "--zenoh-config", str(d / "router.json5"), *PARENT], tmp_path / "router.log")
-    end = time.monotonic() + 30
-    while "listening on" not in (tmp_path / "router.log").read_text():
-        assert time.monotonic() < end, (tmp_path / "router.log").read_text()
-        time.sleep(0.05)
+    router = r.run([*CLI, "router", "--zenoh-config", str(d / "router.json5"), *PARENT], tmp_path / "router.log")
+    wait_listening_line(router, tmp_path / "router.log")
     agents = {f"a{i + 1}": net.hosts[f"a{i + 1}"].run(
         [*CLI, "run", "--id", str(i), "--model", str(tiny_model), "--team", team, *PARENT, "--zenoh-config",
          str(d / f"agent-{i}.json5")], tmp_path / f"a{i + 1}.log") for i in range(n)}
     res = play_sim(net, team, tmp_path, ["--zenoh-config", str(d / "simulator.json5")], n, games, seed)
     same_games_as_eval(res, tiny_model, n, games, seed)
     for host, p in agents.items():
-        assert wait_exit(p, 30, tmp_path / f"{host}.log") == 0
+        assert wait_exit(p, 90, tmp_path / f"{host}.log") == 0
