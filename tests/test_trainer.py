@@ -420,10 +420,15 @@ def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
     out = []
     for jobs in (1, 2):
         p = tmp_path / f"j{jobs}.json"
-        r = subprocess.run([sys.executable, "-m", "trainer.cli", "eval", "--model", str(tiny_relay), "--sizes", "3,5",
-                            "--games", "5", "--seed", "4", "--radio", "pathloss", "--drop", "0.2", "--jobs", str(jobs),
-                            "--json", str(p)], capture_output=True, text=True, timeout=120)
-        assert r.returncode == 0, r.stderr
+        args = ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "5", "--seed", "4", "--radio",
+                "pathloss", "--drop", "0.2", "--jobs", str(jobs), "--json", str(p)]
+        if jobs == 1:  # no pool: in this process (one interpreter and torch start-up fewer)
+            r = CliRunner().invoke(app, args)
+            assert r.exit_code == 0, r.output
+        else:
+            r = subprocess.run([sys.executable, "-m", "trainer.cli", *args], capture_output=True, text=True,
+                               timeout=120)
+            assert r.returncode == 0, r.stderr
         out.append(json.loads(p.read_text())["results"])
     assert out[0] == out[1]
     r = CliRunner().invoke(app, ["eval", "--model", "greedy", "--jobs", "0"])
