@@ -448,12 +448,17 @@ def _running(pid: int) -> bool:
         return False
 
 
-def test_the_simulator_killed_alone_leaves_the_writer_to_close_the_bag(tiny_model, team, tmp_path):
+def _long_recorded_launch(tiny_model, team, tmp_path, bag, extra: str) -> subprocess.Popen:
+    """`agentnet launch --record` of 50 games in a session of its own, so a test can kill it in the middle."""
     sc = tmp_path / "long.toml"
-    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 2\ngames = 50\nagents_per_process = 2\n')
+    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\ngames = 50\n{extra}')
+    return subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--record", str(bag)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def test_the_simulator_killed_alone_leaves_the_writer_to_close_the_bag(tiny_model, team, tmp_path):
     bag = tmp_path / "bag"
-    p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--record", str(bag)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    p = _long_recorded_launch(tiny_model, team, tmp_path, bag, "n = 2\nagents_per_process = 2\n")
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -493,11 +498,8 @@ def test_the_simulator_killed_alone_leaves_the_writer_to_close_the_bag(tiny_mode
 
 
 def test_sigkill_leaves_a_bag_that_opens_with_every_step_to_the_last_flush(tiny_model, team, tmp_path):
-    sc = tmp_path / "long.toml"
-    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 3\ngames = 50\n')
     bag = tmp_path / "bag"
-    p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--record", str(bag)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    p = _long_recorded_launch(tiny_model, team, tmp_path, bag, "n = 3\n")
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
