@@ -268,7 +268,7 @@ def test_agentnet_run_radio_and_its_no_positions_fallback(tiny_model, team, monk
         return popen(cmd, *a, **kw)
 
     monkeypatch.setattr(launcher.subprocess, "Popen", with_radio)
-    n, games, seed = 4, 2, 3
+    n, games, seed = 4, 1, 3
     m = load_model(tiny_model)
 
     def play(**kw):

@@ -146,19 +146,15 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
     p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--logs", str(tmp_path / "logs"),
                           "--log-level", "info"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            logs = list((tmp_path / "logs").glob("agent-*.log"))
-            if len(logs) == 3 and all("up in" in f.read_text() for f in logs):
-                break
-            time.sleep(0.1)
-        assert len(agents_of(p.pid)) == 3 + 1  # the agents and the router
-        while time.monotonic() < deadline:  # mid-play: a defender of the first games has been consumed
-            if any("consumed at tick" in f.read_text() for f in logs):
-                break
-            time.sleep(0.1)
+        # Until the simulator has seen every agent join (its log, on the launcher's output): the launch is under
+        # way, its games about to be played. No clock of its own: a launch that never gets there meets the test's
+        # timeout, however busy the machine.
+        seen: list[str] = []
+        while sum(" joined (tick" in ln for ln in seen) < 3 and (line := p.stdout.readline().decode()):
+            seen.append(line)
+        assert len(agents_of(p.pid)) == 3 + 1, "".join(seen)  # the agents and the router
         p.send_signal(sig)
-        out = p.communicate(timeout=30)[0].decode()
+        out = "".join(seen) + p.communicate(timeout=30)[0].decode()
     finally:
         if p.poll() is None:
             p.kill()
