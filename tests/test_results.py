@@ -136,9 +136,9 @@ def _simulator_entry(per_game: list[dict], n: int) -> dict:
     from agentnet.simulator import SimService
 
     cfg = SimpleNamespace(fov=360, seed=5, team="t", mode="lockstep", rate_hz=50.0, n=n, link={}, links=[],
-                          radio=None)
+                          radio=None, tick_ms=20.0, max_age=None)
     svc = SimpleNamespace(cfg=cfg, reports={}, cv=threading.Condition(), drops=Counter(), earlier=[], info={},
-                          missing={}, awaited_total=0, faults=[], events=[])
+                          missing={}, awaited_total=0, faults=[], events=[], link={}, links=[])
     return SimService._results(svc, per_game, [0.001], 10, 1.0, 0.1)["results"][0]
 
 
