@@ -306,6 +306,7 @@ class SimService:
             # The links key a message by (game index, step), so agents learn which tick is the game's first.
             self.game_start = [self.tick + 1, index]
             self._ctl("start", game=g, index=index, n=c.n, tick=self.tick + 1)
+            log.info("game %d (index %d) starts at tick %d", g, index, self.tick + 1)
             if self.bag is not None:
                 self.bag.event({"event": "game_start", "game": g, "index": index}, self.tick + 1)
             self._wait_start(g)

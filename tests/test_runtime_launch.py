@@ -146,11 +146,11 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
     p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--logs", str(tmp_path / "logs"),
                           "--log-level", "info"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        # Until the simulator has seen every agent join (its log, on the launcher's output): the launch is under
-        # way, its games about to be played. No clock of its own: a launch that never gets there meets the test's
-        # timeout, however busy the machine.
+        # Until the simulator starts its second game (its log, on the launcher's output): the launch is under way,
+        # games being played. No clock of its own: a launch that never gets there meets the test's timeout, however
+        # busy the machine.
         seen: list[str] = []
-        while sum(" joined (tick" in ln for ln in seen) < 3 and (line := p.stdout.readline().decode()):
+        while not any("game 1 (index 1) starts" in ln for ln in seen) and (line := p.stdout.readline().decode()):
             seen.append(line)
         assert len(agents_of(p.pid)) == 3 + 1, "".join(seen)  # the agents and the router
         p.send_signal(sig)
