@@ -46,8 +46,10 @@ ROUTER_START_S = 20.0
 ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
 
-class Interrupted(Exception):
-    """SIGINT/SIGTERM during a launch."""
+class Interrupted(BaseException):
+    """SIGINT/SIGTERM during a launch. A BaseException, as KeyboardInterrupt is: the handler raises it wherever the
+    main thread is, and an `except Exception` there (logging's own, around every record it writes) would swallow
+    it and the launch would play on."""
 
 
 class AgentProcs:

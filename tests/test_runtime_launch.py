@@ -164,6 +164,25 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
     assert agents_of(p.pid) == []
 
 
+def test_an_interrupt_raised_inside_a_log_record_is_not_swallowed():
+    """The launcher's signal handler raises Interrupted wherever the main thread is. Inside a log record, logging
+    catches every Exception (and prints '--- Logging error ---'); a launch interrupted there played on."""
+    import io
+    import logging
+
+    from agentnet.launcher import Interrupted
+
+    class Stream(io.StringIO):
+        def write(self, s):
+            raise Interrupted("SIGINT")
+
+    lg = logging.getLogger("test.interrupt")
+    lg.propagate = False
+    lg.addHandler(logging.StreamHandler(Stream()))
+    with pytest.raises(Interrupted):
+        lg.warning("a record being written when the signal comes")
+
+
 def test_agent_stops_cleanly_on_sigterm(tiny_model, team):
     p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "run", "--id", "0", "--model", str(tiny_model),
                           "--team", team, "--parent-pid", str(os.getpid()), "--no-multicast"],
