@@ -110,9 +110,10 @@ def _hex_addr(text: str) -> tuple[str, int]:
     return str(ip), int(port, 16)
 
 
-def listeners(pid: int) -> list[tuple[str, int]]:
-    """The TCP addresses (host, port) that process `pid` itself listens on (Linux /proc: the listening sockets
-    among its open files). A port read here is held by that process, not merely accepting connections."""
+def listening_sockets(pid: int) -> dict[str, tuple[str, int]]:
+    """The TCP sockets that process `pid` itself listens on, by inode: their (host, port) (Linux /proc: the
+    listening sockets among its open files). A port read here is held by that process, not merely accepting
+    connections."""
     mine = set()
     try:
         for fd in Path(f"/proc/{pid}/fd").iterdir():
@@ -123,8 +124,8 @@ def listeners(pid: int) -> list[tuple[str, int]]:
             if t.startswith("socket:["):
                 mine.add(t[8:-1])
     except OSError:  # gone
-        return []
-    out = []
+        return {}
+    out = {}
     for table in ("tcp", "tcp6"):
         try:
             rows = Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]
@@ -133,8 +134,13 @@ def listeners(pid: int) -> list[tuple[str, int]]:
         for row in rows:
             cols = row.split()
             if cols[3] == "0A" and cols[9] in mine:  # LISTEN
-                out.append(_hex_addr(cols[1]))
+                out[cols[9]] = _hex_addr(cols[1])
     return out
+
+
+def listeners(pid: int) -> list[tuple[str, int]]:
+    """The TCP addresses (host, port) that process `pid` itself listens on (listening_sockets)."""
+    return list(listening_sockets(pid).values())
 
 
 def _hosts(host: str) -> set[str]:

@@ -283,16 +283,12 @@ class Inbox:
             for t in [t for t in d if t < step - self.max_age]:
                 del d[t]
 
-    def clear(self) -> None:
-        self.ready.clear()
-        self.reach.clear()
-
 
 # Link draws in training --------------------------------------------------------------------------------
 # A training step draws links for several purposes: comm-dropout and the radio on its states, each unrolled
 # relay round, and the history behind stale messages. Each (purpose, step, round) gets a link step hashed from
 # them, and state b of group g is game g * GROUP_GAMES + b, so no two purposes, steps, groups or rounds of one
-# run share a draw (hand-built step numbers did: tests/test_link_model.py). A state slot keeps its game, so a
+# run share a draw (hand-built step numbers did: tests/test_train_draws.py). A state slot keeps its game, so a
 # disc range drawn per game (sim.radio) stays the slot's in every round.
 
 DELIVER, RELAY, STALE = 1, 2, 3  # the purposes

@@ -176,25 +176,9 @@ def agents_of(pid: int) -> list[int]:
 
 def _listening_inodes() -> set[str]:
     """Inodes of the TCP sockets this process listens on."""
-    socks = set()
-    for fd in Path("/proc/self/fd").iterdir():
-        try:
-            t = os.readlink(fd)
-        except OSError:
-            continue
-        if t.startswith("socket:["):
-            socks.add(t[8:-1])
-    listening = set()
-    for f in ("/proc/self/net/tcp", "/proc/self/net/tcp6"):
-        try:
-            lines = Path(f).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for ln in lines:
-            cols = ln.split()
-            if cols[3] == "0A":  # LISTEN
-                listening.add(cols[9])
-    return socks & listening
+    from agentnet.zconf import listening_sockets
+
+    return set(listening_sockets(os.getpid()))
 
 
 @pytest.fixture

@@ -14,18 +14,19 @@ from trainer.train import TrainConfig
 
 
 def test_no_two_purposes_steps_groups_or_rounds_share_a_draw(monkeypatch):
-    used: dict[tuple, set] = defaultdict(set)  # (game, link step) -> the draws (one TeamLinks each) that used it
+    used: dict[tuple, set] = defaultdict(set)  # (game, link step) -> the draws (one lost() call each) that used it
     caller: list = [None]
     made = iter(range(1 << 30))
 
     class Spy(tt.TeamLinks):
         def __init__(self, spec, seed, games, n):
             super().__init__(spec, seed, games, n)
-            self.games, self.who = np.asarray(games).tolist(), (caller[0], next(made))
+            self.games = np.asarray(games).tolist()
 
         def lost(self, step, rows=slice(None)):
+            who = (caller[0], next(made))  # every call is one purpose's draw of one step
             for g in self.games:
-                used[g, step].add(self.who)
+                used[g, step].add(who)
             return super().lost(step, rows)
 
     monkeypatch.setattr(tt, "TeamLinks", Spy)
@@ -38,9 +39,9 @@ def test_no_two_purposes_steps_groups_or_rounds_share_a_draw(monkeypatch):
             phi = rng.uniform(0, 2 * np.pi, (B, 4))
             caller[0] = "deliver"
             tt.delivered(cfg, it, group, phi)
-            caller[0] = "relay"  # each round its own TeamLinks
+            caller[0] = "relay"  # each round its own draw
             depth.add(len(tt.relay_rounds(cfg, it, group, phi)))
-            caller[0] = "stale"  # each history step its own TeamLinks
+            caller[0] = "stale"  # each history step its own draw
             tt.ages(stale, it, group, np.ones((B, stale.max_age + 1), bool), 4)
     assert depth == {1, 2, 3}
     shared = {k: v for k, v in used.items() if len(v) > 1}

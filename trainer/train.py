@@ -151,11 +151,10 @@ def ages(cfg: TrainConfig, it: int, group: int, played: np.ndarray, N: int) -> t
     lo, hi = latency_range(cfg.latency_ms)
     L = float(np.random.default_rng([cfg.seed, it, group, 1]).uniform(lo, hi))
     B, A1 = played.shape
-    spec = stale_link(cfg, L)
-    arrivals = []
-    for j in range(A1):  # j: the history's steps, oldest first
-        games, step = train_draws(STALE, it, group, B, j)
-        arrivals.append(TeamLinks(spec, cfg.seed, games, N).arrival(step, cfg.tick_ms))
+    games, _ = train_draws(STALE, it, group, B)  # a state's game is the same at every step of its history
+    links = TeamLinks(stale_link(cfg, L), cfg.seed, games, N)
+    arrivals = [links.arrival(train_draws(STALE, it, group, B, j)[1], cfg.tick_ms)  # j: oldest first
+                for j in range(A1)]
     return torch.from_numpy(stale_ages(arrivals, played))
 
 
