@@ -51,6 +51,18 @@ Record = Annotated[Path | None, typer.Option(
     "--record", help="record the run as a rosbag2 (MCAP) in this new folder, one bag per sweep value: poses, each "
     "agent's messages and link decisions, actions, events (docs/recording.md); `agentnet replay DIR` draws it")]
 
+Ros2 = Annotated[bool, typer.Option(
+    "--ros2", help="publish the run live on ROS 2 topics, the topics and types of a recorded bag "
+    "(docs/ros2.md; needs the ros2 extra: pip install 'agentnet[ros2]')", rich_help_panel="Live views")]
+Foxglove = Annotated[int | None, typer.Option(
+    "--foxglove", min=0, max=65535, metavar="PORT", help="serve a live view to the Foxglove app on this port, e.g. "
+    "8765 (0: any free port, printed); no ROS needed (docs/ros2.md)", rich_help_panel="Live views")]
+
+
+def _live(ros2: bool, foxglove: int | None) -> dict:
+    """The simulator's live views (SimConfig fields)."""
+    return {"ros2": ros2, "foxglove": foxglove}
+
 
 def _radio(text: str | None):
     if not text:
@@ -185,7 +197,7 @@ def sim(
     tick_ms: Annotated[float, _play("tick_ms")] = PLAY["tick_ms"].default,
     max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
     link: dict | None = None,
-    radio: Radio = None, record: Record = None,
+    radio: Radio = None, record: Record = None, ros2: Ros2 = False, foxglove: Foxglove = None,
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
     multicast: Multicast = None, log_level: LogLevel = "info",
 ) -> None:
@@ -204,7 +216,7 @@ def sim(
                     mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
                     start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
                     max_age=max_age, tick_ms=tick_ms, max_steps=max_steps, link=spec.to_dict(), record=traj is not None,
-                    bag=str(record) if record else None)
+                    bag=str(record) if record else None, **_live(ros2, foxglove))
     if (spec := _radio(radio)) is not None:
         cfg.radio = spec.to_dict()
     try:
@@ -251,7 +263,7 @@ def _progress_bar():
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
             log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None,
-            bags: Path | None = None, link: dict | None = None) -> dict:
+            bags: Path | None = None, link: dict | None = None, live: dict | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -279,7 +291,7 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     try:
         with bar:
             return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb,
-                          on_start=started, secure=secure, bags=bags)
+                          on_start=started, secure=secure, bags=bags, live=live)
     except (ModelError, ValueError) as e:
         _fail(str(e))
     except Interrupted as e:
@@ -315,6 +327,8 @@ def launch(
                                                 rich_help_panel="Zenoh")] = None,
     radio: Radio = None,
     record: Record = None,
+    ros2: Ros2 = False,
+    foxglove: Foxglove = None,
     link: dict | None = None,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
@@ -327,7 +341,7 @@ def launch(
     _logging(log_level)
     zopts = _zopts(connect, None, zenoh_config, None, None)
     rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio,
-                  bags=record, link=link)
+                  bags=record, link=link, live=_live(ros2, foxglove))
     if traj is not None:
         import numpy as np
 
@@ -349,6 +363,8 @@ def demo(
                                               "demo scenario's 5); fewer for a quicker look")] = None,
     log_level: LogLevel = "warning",
     record: Record = None,
+    ros2: Ros2 = False,
+    foxglove: Foxglove = None,
 ) -> None:
     """The main job: the shipped model as 7 agent processes, clean links vs 30% drop.
 
@@ -367,7 +383,7 @@ def demo(
     if note:
         typer.echo(f"note: {note}", err=True)
     rep = _launch(DEMO_SCENARIO, str(path), _zopts(None, None, None, None, None), [], None, True, log_level,
-                  games=games, bags=record)
+                  games=games, bags=record, live=_live(ros2, foxglove))
     typer.echo(table(rep))
     import numpy as np
 

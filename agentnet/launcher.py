@@ -241,7 +241,8 @@ def tail(path: Path, lines: int = 5) -> str:
 
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
-           on_start=None, secure: Path | None = None, bags: Path | None = None, on_listen=None) -> dict:
+           on_start=None, secure: Path | None = None, bags: Path | None = None, on_listen=None,
+           live: dict | None = None) -> dict:
     """Run a scenario to the end and return its report: the results dict of docs/design.md, section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
     `on_start(team, logs)` is called once the router is up, after `on_listen(endpoints)`: the endpoints the router
@@ -249,7 +250,8 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     `secure`: a folder made by `agentnet secure init`: every link is TLS with the role's certificate and password,
     and the router enforces the ACL.
     `bags`: record each run as a rosbag2 there (agentnet/record.py): `bags` itself for one run, bags/<field>-<value>
-    for each point of a sweep."""
+    for each point of a sweep.
+    `live`: the simulator's live views, SimConfig fields: {"ros2": True} (ROS 2 topics), {"foxglove": PORT}."""
     from agentnet.simulator import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
@@ -321,7 +323,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                 cfg = SimConfig(**{**play_of(sc), "fov": fov}, team=team, link=link.to_dict(), links=sc.links,
                                 radio=radio.to_dict() if radio else {},
                                 expect=sc.agents, record=record, shutdown=j == len(points) - 1,
-                                run_id=f"{team}-{j}", bag=str(bag) if bag else None)
+                                run_id=f"{team}-{j}", bag=str(bag) if bag else None, **(live or {}))
                 def prog(d: int, g: int, j: int = j) -> None:  # after each game, before any shutdown
                     for key, mb in procs.rss_mb().items():
                         rss[key] = max(rss.get(key, 0.0), mb)

@@ -18,24 +18,16 @@ docs/recording.md.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import fcntl
-import json
 import logging
-import signal
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
-
-import msgpack
-import numpy as np
 
 from agentnet.ros_messages import ACTIONS_LABEL, COUNTED, DECISION_LABEL, DT_NS, NO_ACTION, OUT, RunMessages
 from agentnet.ros_types import BYTES, CODES, DIAG, ROWS, STORE, STRING, WORLD, typestore
 from agentnet.rosbags_fast import ENCAPSULATION, WorldCdr, cdr_array, cdr_string
 from agentnet.splitbag import FLUSH_S, SplitBag
+from agentnet.tap import Tap, arrays, dispatch, drain, serve, unarrays
 
 __all__ = ["Recorder", "BagWriter", "main",  # this module's own; the rest where callers have found them
            "RunMessages", "ACTIONS_LABEL", "COUNTED", "DECISION_LABEL", "DT_NS", "NO_ACTION", "OUT",
@@ -44,91 +36,23 @@ __all__ = ["Recorder", "BagWriter", "main",  # this module's own; the rest where
 log = logging.getLogger("agentnet.record")
 
 
-class Recorder:
-    """The simulator's end of a recording: it packs what happens into frames and pipes them, once per tick, to
-    the writer process (`python -m agentnet.record`), which builds, serializes and writes the bag. In its own
-    process the writer never holds the simulator's GIL: as a thread it slowed every step it overlapped.
-    Methods may be called from any thread. `flush_s`: the writer's --flush-s (None: its default, FLUSH_S)."""
+class Recorder(Tap):
+    """The simulator's end of a recording: a Tap (agentnet/tap.py) whose child, `python -m agentnet.record`,
+    builds, serializes and writes the bag. In its own process the writer never holds the simulator's GIL: as a
+    thread it slowed every step it overlapped. `flush_s`: the writer's --flush-s (None: its default, FLUSH_S)."""
 
     def __init__(self, path: Path, team: str, realtime: bool = False, flush_s: float | None = None):
         self.path = Path(path)
-        self.proc = subprocess.Popen([sys.executable, "-m", "agentnet.record", str(self.path), "--team", team,
-                                      *(["--realtime"] if realtime else []),
-                                      *(["--flush-s", repr(flush_s)] if flush_s is not None else [])],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        with contextlib.suppress(OSError):  # a larger pipe absorbs a slow moment of the writer
-            fcntl.fcntl(self.proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
-        self.lock = threading.Lock()
-        self.frames: list[bytes] = []
-        self.error: str | None = None
+        super().__init__([sys.executable, "-m", "agentnet.record", str(self.path), "--team", team,
+                          *(["--realtime"] if realtime else []),
+                          *(["--flush-s", repr(flush_s)] if flush_s is not None else [])], "writer")
 
-    def _put(self, *frame) -> None:
-        b = msgpack.packb(frame)
-        with self.lock:
-            self.frames.append(b)
-
-    def _send(self) -> None:
-        with self.lock:
-            data, self.frames = b"".join(self.frames), []
-        if data and self.error is None:
-            try:
-                self.proc.stdin.write(data)
-                self.proc.stdin.flush()
-            except OSError as e:  # the writer is gone: the run goes on, its report says the bag stopped
-                self.error = f"the writer process ended ({e})"
-                log.error("recording stopped: %s", self.error)
-
-    def meta(self, scenario: dict, manifest: dict | None) -> None:
-        self._put("meta", scenario, manifest)
-
-    def tick(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive) -> None:
-        """The world at `tick`, before its step; sends what has gathered since the last tick."""
-        self._put("tick", tick, time.time_ns(), game, index, step, *_arrays(phi, d_alive, p, i_alive))
-        self._send()
-
-    def stepped(self, tick: int, acts: dict[int, int], missing: list[int], captured: list[int],
-                intruders_out: list[int], captures: int, breaches: int, game: int, step: int, d_alive) -> None:
-        """The actions of `tick` (`d_alive`: who was in play) and what the step did."""
-        self._put("stepped", tick, acts, missing, captured, intruders_out, captures, breaches, game, step,
-                  d_alive.astype(bool).tobytes())
-
-    def final(self, tick: int, game: int, index: int, step: int, phi, d_alive, p, i_alive, summary: dict) -> None:
-        """The world after a game's last step (`tick` is that step's), and the game's figures; the bag's
-        file is closed after it."""
-        self._put("final", tick, time.time_ns(), game, index, step, *_arrays(phi, d_alive, p, i_alive), summary)
-        self._send()
-
-    def act(self, agent: int, payload: bytes) -> None:
-        """An act/<id> payload as it came (an action or a report): the writer decodes its record."""
-        self._put("act", agent, payload)
-
-    def event(self, ev: dict, tick: int) -> None:
-        self._put("event", ev, tick)
-
-    def close(self) -> dict:
+    def close(self, timeout: float = 120) -> dict:
         """Send what is left, let the writer close the bag; what the recording cost."""
-        self._send()
-        out = {"path": str(self.path), "files": None, "messages": None, "writer_s": None, "error": self.error}
-        try:
-            stdout, _ = self.proc.communicate(timeout=120)  # closes its stdin: the writer's end of input
-            out.update(json.loads(stdout.decode().strip().splitlines()[-1]))
-        except (subprocess.TimeoutExpired, OSError, ValueError, IndexError) as e:
-            self.proc.kill()
-            self.proc.wait()
-            out["error"] = out["error"] or f"the writer process did not finish ({type(e).__name__})"
-        if self.error:
-            out["error"] = self.error
-        return out
+        return {"path": str(self.path), "files": None, "messages": None, "writer_s": None, **super().close(timeout)}
 
 
-def _arrays(phi, d_alive, p, i_alive) -> list[bytes]:
-    return [np.asarray(phi, "<f8").tobytes(), np.asarray(d_alive, bool).tobytes(), np.asarray(p, "<f8").tobytes(),
-            np.asarray(i_alive, bool).tobytes()]
-
-
-def _unarrays(phi: bytes, d_alive: bytes, p: bytes, i_alive: bytes) -> tuple:
-    return (np.frombuffer(phi, "<f8"), np.frombuffer(d_alive, bool), np.frombuffer(p, "<f8").reshape(-1, 2),
-            np.frombuffer(i_alive, bool))
+_arrays, _unarrays = arrays, unarrays  # where the tests have found them
 
 
 class BagWriter:
@@ -158,22 +82,10 @@ class BagWriter:
             return
         t0 = time.process_time()
         try:
-            kind, args = f[0], f[1:]
-            run = self.run
-            if kind == "tick":
-                run.tick(*args[:5], *_unarrays(*args[5:9]))
+            if dispatch(self.run, f) == "tick":
                 self.bag.rotate_if_due()
-            elif kind == "stepped":
-                run.stepped(*args[:9], np.frombuffer(args[9], bool))
-            elif kind == "final":
-                run.final(*args[:5], *_unarrays(*args[5:9]), args[9])
+            elif f[0] == "final":
                 self.bag.flush()
-            elif kind == "act":
-                run.act(*args)
-            elif kind == "event":
-                run.event(*args)
-            elif kind == "meta":
-                run.meta(*args)
         except Exception as e:  # a full disk, say: the run goes on, its report says the bag stopped
             self.error = f"{type(e).__name__}: {e}"
             log.error("recording stopped: %s", self.error)
@@ -203,25 +115,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--flush-s", type=float, default=FLUSH_S,
                     help="close a file of the bag at the first step this long after it was opened (0: every step)")
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the simulator ends the bag
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    stdin = sys.stdin.buffer
     try:
         w = BagWriter(args.bag, args.team, args.realtime, args.flush_s)
     except Exception as e:  # an unwritable target, say: the run goes on, and its report names the cause
-        error = f"{type(e).__name__}: {e}"
-        log.error("recording stopped: %s", error)
-        while stdin.read1(1 << 16):  # to the end, so that the simulator meets no closed pipe
-            pass
-        print(json.dumps({"files": 0, "messages": 0, "writer_s": 0.0, "malformed_records": 0, "error": error}),
-              flush=True)
+        drain(f"{type(e).__name__}: {e}", {"files": 0, "messages": 0, "writer_s": 0.0, "malformed_records": 0})
         return
-    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=64 << 20)
-    while chunk := stdin.read1(1 << 16):
-        unpacker.feed(chunk)
-        for f in unpacker:
-            w.frame(f)
-    print(json.dumps(w.close()), flush=True)
+    serve(w.frame, w.close)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import threading
 import time
 from collections import Counter
@@ -30,6 +31,7 @@ import zenoh
 
 from agentnet import wire
 from agentnet.settings import Play, play_of, played_age, problems
+from agentnet.tap import Tap
 from sim.game import DT, initial_states, step
 from sim.observe import check_fov, observe
 from sim.radio import BIN, BINS, RadioSpec
@@ -39,6 +41,7 @@ from sim.rollout import rollout
 log = logging.getLogger("agentnet.sim")
 BLOCK = zenoh.CongestionControl.BLOCK  # observations, actions and ctl are never dropped under load
 
+TAP_KEYS = {"writer": "bag", "ROS 2 topics": "ros2", "Foxglove view": "foxglove"}  # the report's entries
 STATE_EVERY_S = 0.5  # while waiting for agents, the ctl snapshot is re-sent this often
 MISSED_WARN = 0.01  # a run where more of the awaited actions missed their tick says so (report, summary)
 
@@ -57,6 +60,8 @@ class SimConfig(Play):
     expect: list[int] | None = None  # agents to wait for before the first game (default 0..n-1)
     record: bool = False  # keep the trajectory (phi, d_alive, p, i_alive) for plots
     bag: str | None = None  # record the run as a rosbag2 (MCAP) in this new folder (agentnet/record.py)
+    ros2: bool = False  # publish the run live on ROS 2 topics, as the bag holds it (agentnet/ros_live.py)
+    foxglove: int | None = None  # serve a live Foxglove view on this port (agentnet/foxglove_live.py)
     shutdown: bool = True  # tell the agents to exit at the end
     run_id: str | None = None
 
@@ -85,6 +90,7 @@ class SimService:
         self.cfg = cfg.validate()
         self.meta = meta  # for a recorded run: {"scenario": ..., "manifest": ...}, written once at the start
         self.bag = None  # the Recorder of a recorded run
+        self.taps: list = []  # everything the run is told to (agentnet/tap.py): the Recorder, live views
         self.keys = wire.Keys(cfg.team)
         self.on_step = on_step  # called before each step's observations: (service, game, step)
         self.progress = progress  # called after each game: (games done, games)
@@ -123,7 +129,7 @@ class SimService:
         try:
             i = wire.parse_id(str(s.key_expr))
             payload = s.payload.to_bytes()
-            a = wire.unpack_act(payload, rec=self.bag is None)  # a record is checked where it is read
+            a = wire.unpack_act(payload, rec=not self.taps)  # a record is checked where it is read
             if i >= self.cfg.n:
                 raise wire.WireError("unknown_id", str(s.key_expr))
         except wire.WireError as e:
@@ -133,8 +139,9 @@ class SimService:
                     self.old_wire.setdefault(str(s.key_expr), str(e))
                     self.cv.notify_all()
             return
-        if self.bag is not None and (a.action is not None or (a.info is not None and "sent" in a.info)):
-            self.bag.act(i, payload)  # an action or a report: the writer process reads its record
+        if self.taps and (a.action is not None or (a.info is not None and "sent" in a.info)):
+            for t in self.taps:  # an action or a report: the tap's process reads its record
+                t.act(i, payload)
         with self.cv:
             if self.peers.get(i) != a.peers:
                 self.peers[i] = a.peers
@@ -185,8 +192,8 @@ class SimService:
                 ev = {"agent": i, "event": "join" if up else "leave", "tick": self.tick, "game": self.game,
                       "step": self.game_step}
                 self.events.append(ev)
-                if self.bag is not None:
-                    self.bag.event(ev, self.tick)
+                for t in self.taps:
+                    t.event(ev, self.tick)
             self.cv.notify_all()
         log.info("agent %d %s (tick %d)", i, "joined" if up else "left", self.tick)
 
@@ -205,7 +212,7 @@ class SimService:
                                  max_age=played_age(c, self.link, self.links),  # auto: reads the slowest link
                                  tick_ms=c.tick_ms, link=self.link, links=self.links,
                                  link_seed=c.seed if c.link_seed is None else c.link_seed,
-                                 game_start=self.game_start, radio=c.radio, record=self.bag is not None)
+                                 game_start=self.game_start, radio=c.radio, record=bool(self.taps))
 
     def set_links(self, link: dict | None = None, links: list | None = None) -> None:
         """Change the agents' link settings from the next tick on (a fault)."""
@@ -218,8 +225,8 @@ class SimService:
     def record_fault(self, fault: dict) -> None:
         self.faults.append({**fault, "applied_tick": self.tick + 1, "applied_game": self.game,
                             "applied_step": self.game_step})
-        if self.bag is not None:
-            self.bag.event({"event": "fault", **self.faults[-1]}, self.tick + 1)
+        for t in self.taps:
+            t.event({"event": "fault", **self.faults[-1]}, self.tick + 1)
 
     def _ready(self, ids: set[int]) -> bool:
         """All `ids` alive with the current snapshot, and every live agent hears every other."""
@@ -256,22 +263,34 @@ class SimService:
         subs = [self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
                 self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True)]
         pubs = [self.z.declare_publisher(k.obs(i), express=True, congestion_control=BLOCK) for i in range(c.n)]
-        if c.bag:
-            from agentnet.record import Recorder
-
-            self.bag = Recorder(Path(c.bag), c.team, realtime=c.mode == "realtime")
+        self._open_taps()
         try:
             out = self._run(pubs)
         finally:
             for s in subs + pubs:
                 s.undeclare()
-            if self.bag is not None:
-                bag = self.bag.close()
-        if self.bag is not None:
-            if bag["error"]:
-                log.error("the recording in %s stopped early: %s", bag["path"], bag["error"])
-            out["bag"] = bag
+            closed = [(t, t.close()) for t in self.taps]
+        for t, figures in closed:
+            if figures.get("error"):
+                log.error("%s stopped early: %s", t.name, figures["error"])
+            out[TAP_KEYS[t.name]] = figures
         return out
+
+    def _open_taps(self) -> None:
+        """The run's taps (agentnet/tap.py), each its own process: the bag, live ROS 2 topics, a Foxglove view."""
+        c = self.cfg
+        realtime = ["--realtime"] if c.mode == "realtime" else []
+        if c.bag:
+            from agentnet.record import Recorder
+
+            self.bag = Recorder(Path(c.bag), c.team, realtime=c.mode == "realtime")
+            self.taps.append(self.bag)
+        if c.ros2:
+            self.taps.append(Tap([sys.executable, "-m", "agentnet.ros_live", "--team", c.team, *realtime],
+                                 "ROS 2 topics"))
+        if c.foxglove is not None:
+            self.taps.append(Tap([sys.executable, "-m", "agentnet.foxglove_live", "--team", c.team, "--port",
+                                  str(c.foxglove), *realtime], "Foxglove view"))
 
     def _run(self, pubs) -> dict:
         c = self.cfg
@@ -294,9 +313,13 @@ class SimService:
             c.fov = check_fov(fovs[0])
         startup_s = time.monotonic() - t_start
         indices = list(range(c.first_index, c.first_index + c.games))
-        if self.bag is not None:
-            meta = self.meta or {"scenario": None, "manifest": _manifest(self.info)}
-            self.bag.meta({"config": asdict(c), "scenario": meta.get("scenario")}, meta.get("manifest"))
+        for t in self.taps:  # before the first game: its first step is shown too
+            ready = t.wait_ready()
+            if ready.get("url"):
+                log.info("%s: %s", t.name, ready["url"])
+        meta = self.meta or {"scenario": None, "manifest": _manifest(self.info)}
+        for t in self.taps:
+            t.meta({"config": asdict(c), "scenario": meta.get("scenario")}, meta.get("manifest"))
         per_game, lat, traj = [], [], []
         steps_total, play_s, fault_s, cpu_s = 0, 0.0, 0.0, 0.0
         max_steps = c.max_steps
@@ -307,8 +330,8 @@ class SimService:
             self.game_start = [self.tick + 1, index]
             self._ctl("start", game=g, index=index, n=c.n, tick=self.tick + 1)
             log.info("game %d (index %d) starts at tick %d", g, index, self.tick + 1)
-            if self.bag is not None:
-                self.bag.event({"event": "game_start", "game": g, "index": index}, self.tick + 1)
+            for t in self.taps:
+                t.event({"event": "game_start", "game": g, "index": index}, self.tick + 1)
             self._wait_start(g)
             self.rt_next = None
             frames = [self._frame(state)] if c.record else None
@@ -331,8 +354,8 @@ class SimService:
             steps_total += steps
             per_game.append({"index": index, "policy": int(state.captures[0]), "breaches": int(state.breaches[0]),
                              "steps": steps})
-            if self.bag is not None:
-                self.bag.final(self.tick, g, index, steps, state.phi[0], state.d_alive[0], state.p[0],
+            for t in self.taps:
+                t.final(self.tick, g, index, steps, state.phi[0], state.d_alive[0], state.p[0],
                                state.i_alive[0], {k: per_game[-1][k] for k in ("policy", "breaches", "steps")})
             if c.record:
                 traj.append(frames)
@@ -346,8 +369,8 @@ class SimService:
         expert = rollout(c.n, c.seed, indices=indices, policy="expert", max_time=c.max_steps * DT).captures
         for pg, e in zip(per_game, expert, strict=True):
             pg["expert"] = int(e)
-        if self.bag is not None:
-            self.bag.event({"event": "run_end", "per_game": per_game}, self.tick)
+        for t in self.taps:
+            t.event({"event": "run_end", "per_game": per_game}, self.tick)
         out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
         out["fault_wait_s"] = round(fault_s, 3)
         # cpu_s is the hosting process's: count each process once (agents in one container share it)
@@ -397,8 +420,8 @@ class SimService:
                 self.rt_next = now  # first tick of a game, or too far behind: start the schedule again
             elif now < self.rt_next:
                 time.sleep(self.rt_next - now)
-        if self.bag is not None:  # stamped now: in realtime, when the tick goes out
-            self.bag.tick(tick, self.game, self.game_start[1], self.game_step, state.phi[0], state.d_alive[0],
+        for t in self.taps:  # stamped now: in realtime, when the tick goes out
+            t.tick(tick, self.game, self.game_start[1], self.game_step, state.phi[0], state.d_alive[0],
                           state.p[0], state.i_alive[0])
         t0 = time.monotonic()
         for i in in_play:
@@ -436,8 +459,8 @@ class SimService:
         out = np.flatnonzero(before & ~state.d_alive[0])
         if out.size:
             self._ctl("out", ids=out.tolist(), tick=tick)
-        if self.bag is not None:
-            self.bag.stepped(tick, acts, sorted(missing), out.tolist(),
+        for t in self.taps:
+            t.stepped(tick, acts, sorted(missing), out.tolist(),
                              np.flatnonzero(i_before & ~state.i_alive[0]).tolist(), int(state.captures[0]) - caps,
                              int(state.breaches[0]) - brs, self.game, self.game_step, before)
         return latency

@@ -143,6 +143,19 @@ def team() -> str:
     return f"t{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
 
+_ros_domains = iter(range(1, 1000))
+
+
+@pytest.fixture
+def ros_env() -> dict[str, str]:
+    """The environment for this test's ROS 2 processes: a ROS_DOMAIN_ID no other test uses at the same time
+    (pytest-xdist worker gwK takes ids 1 + 50K .. 50 + 50K, one per test in turn; DDS allows 0..232 on one host),
+    and discovery kept on this host, so tests on one machine never hear each other."""
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+    domain = 1 + 50 * (worker % 4) + next(_ros_domains) % 50
+    return {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
 def _children_agents() -> list[int]:
     """Processes started for this test process: its children (agents, routers, CLI runs), and any process
     that still names it with --parent-pid."""

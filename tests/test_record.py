@@ -20,7 +20,7 @@ from rosbags.rosbag2 import Reader
 from ruamel.yaml import YAML
 from typer.testing import CliRunner
 
-from agentnet import record, ros_messages, ros_types, rosbags_fast, splitbag, wire
+from agentnet import record, ros_messages, ros_types, rosbags_fast, splitbag, tap, wire
 from agentnet.cli import app
 from agentnet.launcher import launch
 from agentnet.record import Recorder
@@ -380,7 +380,7 @@ def test_a_full_disk_stops_the_recording_and_keeps_every_closed_file(fixed_bags,
     first, second = (whole / "bag_0.mcap").stat().st_size, (whole / "bag_1.mcap").stat().st_size
     limit = (first + second) // 2  # game 0's file fits, game 1's does not
     assert (whole / "metadata.yaml").stat().st_size < first < limit < second
-    monkeypatch.setattr(record.subprocess, "Popen",
+    monkeypatch.setattr(tap.subprocess, "Popen",
                         functools.partial(subprocess.Popen, preexec_fn=_limit_file_size(limit)))
     r = Recorder(full, "fixed", flush_s=1e9)
     _fixed_run(r)  # the writer fails at game 1's end; the simulator's end goes on sending
