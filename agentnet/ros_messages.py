@@ -30,6 +30,39 @@ ACTIONS_LABEL = "agent (-1, 0, +1: the action; 2: none came, held; 3: out of pla
 DECISION_LABEL = ",".join(wire.DECISION_FIELDS)
 COUNTED = ("offered", "delivered", "dropped", "duplicated", "late", "out_of_range", "missed")  # link_stats
 
+
+class LinkCounts:
+    """The team's link figures per tick (COUNTED, in that order), summed over the agents' records: the one count
+    of the bag's and live ROS 2 topics' link_stats and of the Foxglove view's links. A tick's figures are held
+    until `due` says its records are likely in (they ride on the actions, so some come a tick late)."""
+
+    def __init__(self):
+        self.stats: dict[int, np.ndarray] = defaultdict(lambda: np.zeros(len(COUNTED), np.int64))
+
+    def add(self, tick: int, r: wire.Rec) -> None:
+        """One agent's record of `tick` (>= 0): its links' decisions and what its inbox read."""
+        c = self.stats[tick]
+        copies = r.decisions[2::5]
+        c[0] += len(copies)
+        c[2] += copies.count(0)
+        c[3] += len(copies) - copies.count(0) - copies.count(1)
+        codes = r.inbox
+        c[1] += codes.count(0) + codes.count(1)
+        c[4] += codes.count(3)
+        c[5] += codes.count(4)
+        c[6] += codes.count(5)
+
+    def due(self, upto: int | None) -> list[tuple[int, np.ndarray]]:
+        """The figures of every tick up to `upto` (None: all), in tick order, taken out."""
+        return [(t, self.stats.pop(t)) for t in sorted(t for t in self.stats if upto is None or t <= upto)]
+
+
+def link_figures(c: np.ndarray) -> dict:
+    """One tick's counts as a dict: COUNTED, and drop_rate (dropped / offered; None when nothing was offered)."""
+    offered = int(c[0])
+    return {**{k: int(v) for k, v in zip(COUNTED, c, strict=True)},
+            "drop_rate": float(c[2]) / offered if offered else None}
+
 Emit = Callable[[str, str, int, bytes], None]  # (topic, msgtype, stamp in ns, CDR bytes)
 
 
@@ -43,7 +76,7 @@ class RunMessages:
     def __init__(self, team: str, emit: Emit, realtime: bool = False):
         self.ns, self.realtime, self.emit = f"/{team}", realtime, emit
         self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
-        self.stats: dict[int, np.ndarray] = defaultdict(lambda: np.zeros(len(COUNTED), np.int64))
+        self.links = LinkCounts()
         self.malformed = 0  # agents' records that failed the wire checks (dropped)
         ts = typestore()
         self.T = ts.types
@@ -149,23 +182,13 @@ class RunMessages:
         self.emit(f"{base}/link_decisions", ROWS, stamp,
                   cdr_array([(label, len(d) // 5), (DECISION_LABEL, 5)], np.asarray(d, "<i4"), cache=False))
         if tick >= 0:
-            c = self.stats[tick]
-            copies = d[2::5]
-            c[0] += len(copies)
-            c[2] += copies.count(0)
-            c[3] += len(copies) - copies.count(0) - copies.count(1)
-            codes = r.inbox
-            c[1] += codes.count(0) + codes.count(1)
-            c[4] += codes.count(3)
-            c[5] += codes.count(4)
-            c[6] += codes.count(5)
+            self.links.add(tick, r)
 
     def _link_stats(self, upto: int | None) -> None:
         """One DiagnosticArray per tick: the team's link figures of that tick (from the agents' records)."""
         T = self.T
         KV, S = T["diagnostic_msgs/msg/KeyValue"], T["diagnostic_msgs/msg/DiagnosticStatus"]
-        for t in sorted(t for t in self.stats if upto is None or t <= upto):
-            c = self.stats.pop(t)
+        for t, c in self.links.due(upto):
             offered = int(c[0])
             values = [KV(key=k, value=str(int(v))) for k, v in zip(COUNTED, c, strict=True)]
             values.append(KV(key="drop_rate", value=f"{c[2] / offered:.4f}" if offered else "nan"))
