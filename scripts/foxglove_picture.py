@@ -233,16 +233,22 @@ def draw(got: dict, team: str, out: Path, panels: int = 4) -> None:
                 ax.plot(x, y, "o", color="C0" if eid.startswith("defender") else "C3", ms=7)
                 ax.annotate(eid.replace("defender_", "d").replace("intruder_", "i"), (x, y), fontsize=7,
                             xytext=(4, 4), textcoords="offset points")
-        gone = [one(d, "id", default="") for d in u.get("deletions", [])]
-        ax.set_title(status + (f"\ndeleted: {', '.join(gone)}" if gone else ""), fontsize=8)
+        gone = [one(d, "id", default="").replace("defender_", "d").replace("intruder_", "i")
+                for d in u.get("deletions", [])]
+        ax.set_title(status + (f"\ndeleted: {' '.join(gone)}" if gone else ""), fontsize=8)
         ax.set_xlim(-2.6, 2.6)
         ax.set_ylim(-2.6, 2.6)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
     ax = fig.add_subplot(2, 2, 3)
-    ticks = [m["tick"] for _, m in links]
+    per_tick: dict[int, dict] = {}  # a tick's late records (in an end-of-game report) come in a second message
+    for _, m in links:
+        t = per_tick.setdefault(m["tick"], dict.fromkeys(m, 0))
+        for k, v in m.items():
+            t[k] += v if k not in ("tick", "drop_rate") else 0
+    ticks = sorted(per_tick)
     for key, c in (("offered", "C0"), ("delivered", "C2"), ("dropped", "C3"), ("missed", "C1")):
-        ax.plot(ticks, [m[key] for _, m in links], color=c, lw=1, label=key)
+        ax.plot(ticks, [per_tick[t][key] for t in ticks], color=c, lw=1, label=key)
     ax.set_xlabel("tick")
     ax.set_title(f"/{team}/links (Plot panel)", fontsize=9)
     ax.legend(fontsize=7)
@@ -276,7 +282,10 @@ def main() -> None:
     if p.returncode != 0:
         sys.exit("".join(lines[-30:]))
     draw(got, team, a.out)
-    print(f"{a.out}: {len(scenes(got, f'/{team}/scene'))} scenes, {len(got['messages'])} messages")
+    ticks = [m["tick"] for _, m in json_messages(got, f"/{team}/links")]
+    print(f"{a.out}: {len(scenes(got, f'/{team}/scene'))} scenes, {len(got['messages'])} messages; link figures of "
+          f"{len(set(ticks))} ticks, {len(ticks) - len(set(ticks))} of them in a second message "
+          f"({sorted({t for t in ticks if ticks.count(t) > 1})})")
 
 
 if __name__ == "__main__":

@@ -106,9 +106,10 @@ def test_a_subscriber_sees_every_step_of_a_launch(tiny_model, team, tmp_path):
     assert {(m["agent"], m["tick"]) for _, m in msgs} == played and len(msgs) == len(played)
     assert all(len(m["message"]) == 2 and len(m["inbox"]) == 3 and m["inbox"][m["agent"]] == -1 for _, m in msgs)
 
-    # The link figures of every tick, which add up to the report's link totals.
+    # The link figures of every tick (a tick's late records, in an end-of-game report, would come in a second
+    # message), which add up to the report's link totals.
     links = [m for _, m in fp.json_messages(got, f"/{team}/links")]
-    assert [m["tick"] for m in links] == list(range(tick))
+    assert sorted({m["tick"] for m in links}) == list(range(tick))
     assert sum(m["offered"] for m in links) == rep["link"]["offered"]
     assert sum(m["dropped"] for m in links) == rep["link"]["dropped"]
     assert all(m["drop_rate"] == pytest.approx(m["dropped"] / m["offered"]) for m in links if m["offered"])
