@@ -251,12 +251,11 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as e:  # a port in use, say: the run goes on, and its report names the cause
         drain(f"no Foxglove view on {args.host}:{args.port}: {type(e).__name__}: {e}", figures)
         return
-    waited = None
-    if args.wait_client_s > 0:
-        # the url on stderr now: a client can only learn a port 0 server's port before the ready line from here
-        print(f"foxglove view: {view.url} (waiting up to {args.wait_client_s:g} s for a client)", file=sys.stderr,
-              flush=True)
-        waited = view.wait_client(args.wait_client_s)
+    # The url on stderr now, whatever the log level: launch and demo log the simulator's line of it only at
+    # info, and a client waited for learns a port 0 server's port only from here.
+    wait = f" (waiting up to {args.wait_client_s:g} s for a client)" if args.wait_client_s > 0 else ""
+    print(f"foxglove view: {view.url}{wait}", file=sys.stderr, flush=True)
+    waited = view.wait_client(args.wait_client_s) if args.wait_client_s > 0 else None
     try:
         serve(view.frame, view.close, {"url": view.url, **({"client": waited} if waited is not None else {})})
     finally:

@@ -278,14 +278,18 @@ def main() -> None:
         sc = Path(tmp) / "picture.toml"
         sc.write_text(f'name = "picture"\nmodel = "{Path(a.model).resolve()}"\nteam = "{team}"\nn = {a.n}\n'
                       f"games = {a.games}\nseed = 1\n[link]\ndrop = {a.drop}\n")
-        p, got, lines = connect_run([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--foxglove", "0"])
-    if p.returncode != 0:
-        sys.exit("".join(lines[-30:]))
+        rep = Path(tmp) / "report.json"
+        p, got, lines = connect_run([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--foxglove", "0",
+                                     "--json", str(rep)])
+        if p.returncode != 0:
+            sys.exit("".join(lines[-30:]))
+        report = json.loads(rep.read_text())
     draw(got, team, a.out)
     ticks = [m["tick"] for _, m in json_messages(got, f"/{team}/links")]
     print(f"{a.out}: {len(scenes(got, f'/{team}/scene'))} scenes, {len(got['messages'])} messages; link figures of "
           f"{len(set(ticks))} ticks, {len(ticks) - len(set(ticks))} of them in a second message "
           f"({sorted({t for t in ticks if ticks.count(t) > 1})})")
+    print(f"steps/s {report['steps_per_s']:.1f}; the report's foxglove entry: {json.dumps(report['foxglove'])}")
 
 
 if __name__ == "__main__":
