@@ -71,8 +71,8 @@ def test_the_seed_and_the_game_change_the_draws():
 def test_lockstep_with_bursty_drop_plays_trainer_evals_games(tiny_model, team, tmp_path):
     n, games, seed = 4, 3, 5
     link = {"drop": 0.3, "loss": "gilbert", "burst": 3.0}
-    sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link},
-               f"{team}.toml")
+    sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link,
+                "agents_per_process": 2}, f"{team}.toml")  # the wire and the in-process handover, 2 processes
     runtime = os.environ.get("ZENOH_RUNTIME")
     run = launch(sc, record=True)
     assert os.environ.get("ZENOH_RUNTIME") == runtime  # a launch leaves the caller's environment as it was
@@ -216,7 +216,7 @@ def test_lockstep_with_latency_in_ticks_plays_trainer_evals_games(tiny_model, te
     n, games, seed = 4, 3, 8
     link = {"drop": 0.2, "latency_ms": 40.0, "jitter_ms": 30.0, "duplicate": 0.2, "reorder": 0.1, "reorder_ms": 20.0}
     sc = parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link,
-                "max_age": 4, "tick_ms": 20.0}, f"{team}.toml")
+                "max_age": 4, "tick_ms": 20.0, "agents_per_process": 2}, f"{team}.toml")
     run = launch(sc, record=True)
     m = load_model(tiny_model)
     ref = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,

@@ -216,7 +216,7 @@ def test_lockstep_with_radio_and_relays_plays_trainer_evals_games(tiny_relay, te
     n, games, seed = 5, 2, 3
     radios = ["disc:0.9", "pathloss:unit_m=700"]
     sc = parse({"model": str(tiny_relay), "team": team, "n": n, "games": games, "seed": seed,
-                "link": {"drop": 0.2}, "sweep": {"radio": radios}}, f"{team}.toml")
+                "link": {"drop": 0.2}, "sweep": {"radio": radios}, "processes": [[0, 1, 2], [3, 4]]}, f"{team}.toml")
     rep = launch(sc, record=True)
     m = load_model(tiny_relay)
     for run, text in zip(rep["runs"], radios, strict=True):
@@ -275,8 +275,8 @@ def test_agentnet_run_radio_and_its_no_positions_fallback(tiny_model, team, monk
         return rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu), fov=m.fov, record=True,
                        width=m.width, **kw)
 
-    rep = launch(parse({"model": str(tiny_model), "team": f"{team}-r", "n": n, "games": games, "seed": seed},
-                       "r.toml"), record=True)
+    rep = launch(parse({"model": str(tiny_model), "team": f"{team}-r", "n": n, "games": games, "seed": seed,
+                        "agents_per_process": 2}, "r.toml"), record=True)
     ref = play(radio=radio_parse("disc:0.5"))
     np.testing.assert_array_equal(rep["traj"]["phi"], ref.traj["phi"])
     assert rep["drops"].get("radio", 0) > 0 and "no_positions" not in rep["drops"]
@@ -284,8 +284,8 @@ def test_agentnet_run_radio_and_its_no_positions_fallback(tiny_model, team, monk
 
     pack = wire.pack_obs
     monkeypatch.setattr(wire, "pack_obs", lambda *a: pack(*a[:7]))  # the simulator sends no team positions
-    rep = launch(parse({"model": str(tiny_model), "team": f"{team}-p", "n": n, "games": games, "seed": seed},
-                       "p.toml"), record=True)
+    rep = launch(parse({"model": str(tiny_model), "team": f"{team}-p", "n": n, "games": games, "seed": seed,
+                        "agents_per_process": 2}, "p.toml"), record=True)
     steps = [g["steps"] for g in rep["results"][0]["per_game"]]
     played = sum(int(rep["traj"]["d_alive"][:s, g].sum()) for g, s in enumerate(steps))  # (agent, tick) in play
     assert rep["drops"].get("no_positions") == played

@@ -111,7 +111,8 @@ def test_realtime_max_age(tiny_model, team, tmp_path):
     got = {}
     for age in (0, 1, 8):
         rep = launch(scenario(tiny_model, f"{team}-{age}", n=3, games=1, seed=2, mode="realtime", rate_hz=50.0,
-                              max_steps=40, comm_deadline_ms=2, max_age=age, link={"latency_ms": 50.0}),
+                              max_steps=40, comm_deadline_ms=2, max_age=age, link={"latency_ms": 50.0},
+                              processes=[[0, 1], [2]]),
                      logs=tmp_path / f"logs-{age}")
         assert rep["agent_exit_codes"] == {"0": 0, "1": 0, "2": 0}
         got[age] = rep
@@ -188,8 +189,8 @@ def test_monitor_sees_a_live_launch(tiny_model, team, tmp_path):
         readers[0].start()
 
     try:
-        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=1), monitor=["tcp/127.0.0.1:0"],
-                     logs=tmp_path / "logs", on_listen=start_monitor)
+        rep = launch(scenario(tiny_model, team, n=3, games=2, seed=1, agents_per_process=3),
+                     monitor=["tcp/127.0.0.1:0"], logs=tmp_path / "logs", on_listen=start_monitor)
         deadline = time.monotonic() + 30  # it prints behind the team: wait for the agents' leaves at the end
         while sum(" leave" in ln for ln in list(lines)) < 3 and time.monotonic() < deadline:
             time.sleep(0.1)

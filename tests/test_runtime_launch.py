@@ -38,7 +38,7 @@ def test_realtime_run_that_misses_its_ticks_says_so(tiny_model, team):
 def test_bursty_delayed_duplicated_links(tiny_model, team):
     link = {"loss": "gilbert", "burst": 3.0, "latency_ms": 3.0, "jitter_ms": 2.0, "duplicate": 0.2}
     rep = launch(scenario(tiny_model, team, n=4, games=2, max_steps=80, link=link, max_age=2,
-                          sweep={"drop": [0.2, 0.6]}))
+                          sweep={"drop": [0.2, 0.6]}, agents_per_process=2))
     for r, p in zip(rep["runs"], (0.2, 0.6), strict=True):
         ln = r["link"]
         assert abs(ln["measured_drop_rate"] - p) < 0.08, ln

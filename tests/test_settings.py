@@ -147,8 +147,8 @@ def test_a_launch_without_max_age_plays_trainer_evals_games_without_it(tiny_mode
 
     n, games, seed = 4, 2, 5
     link = {"latency_ms": 50.0, "jitter_ms": 20.0}
-    run = launch(parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link},
-                       f"{team}.toml"), record=True)
+    run = launch(parse({"model": str(tiny_model), "team": team, "n": n, "games": games, "seed": seed, "link": link,
+                        "agents_per_process": 2}, f"{team}.toml"), record=True)
     m = load_model(tiny_model)
     age = LinkSpec(**link).read_age(None, 20.0)
     assert age == 4 and run["max_age"] == age and run["tick_ms"] == 20.0  # the report says what was played

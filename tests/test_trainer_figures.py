@@ -41,7 +41,8 @@ def test_eval_json_then_figures(tmp_path):
     saved = json.loads((results / "drop_fov360-w1_0.5.json").read_text())
     assert saved["drop"] == 0.5 and saved["width"] == 1 and [x["n"] for x in saved["results"]] == [2, 3]
     assert {"command", "commit", "date", "machine"} <= set(saved["provenance"])  # sim.report.write_results
-    r = run(app, ["figures", "--results", str(results), "--models", str(models), "--out", str(out)])
+    # a coarse action map: the figure's code is the same at any grid
+    r = run(app, ["figures", "--results", str(results), "--models", str(models), "--out", str(out), "--grid", "21"])
     assert r.exit_code == 0, r.output
     names = {p.name for p in out.iterdir()}
     assert json.loads((results / "radio_flood_0.7.json").read_text())["radio"] == {"model": "disc", "range": 0.7}

@@ -164,12 +164,14 @@ def figures(
     out: Path = typer.Option(Path("docs/figures"), help="Folder for the figures."),
     results: Path = typer.Option(Path("results/docs"), help="Folder of eval results JSON (from trainer eval --json)."),
     models: Path = typer.Option(Path("models"), help="Folder of exported models (for the message and action maps)."),
+    grid: int = typer.Option(101, min=5, max=401, help="Points per side of the action maps' grid of intruder "
+                             "positions (each point one game; fewer for a quick look)."),
 ):
     """The paper's figures, from real eval results and models."""
     from trainer.figures import make_all
 
     try:
-        for p in make_all(results, models, out):
+        for p in make_all(results, models, out, grid=grid):
             typer.echo(f"wrote {p}")
     except (ValueError, FileNotFoundError) as e:
         _fail(str(e))

@@ -270,13 +270,14 @@ def message_maps(model, path: Path, seed: int = 0) -> Path:
     return path
 
 
-def action_regions(model, path: Path, seed: int = 3) -> Path:
-    """One defender's action as one intruder roams, in a 4 vs 4 game: expert vs learned."""
+def action_regions(model, path: Path, seed: int = 3, grid: int = 101) -> Path:
+    """One defender's action as one intruder roams, in a 4 vs 4 game: expert vs learned, on a grid x grid map of
+    the intruder's position (each point a game of its own, batched)."""
     rng = np.random.default_rng(seed)
     phi = np.sort(rng.uniform(0, 2 * np.pi, 4))
     th = rng.uniform(0, 2 * np.pi, 3)
     intr = np.stack([2.0 * np.cos(th), 2.0 * np.sin(th)], -1)
-    X, Y, pts, ok = _grid(101)
+    X, Y, pts, ok = _grid(grid)
     G = len(pts)
     P = np.concatenate([np.broadcast_to(intr, (G, 3, 2)), np.where(ok[:, None], pts, 2.0)[:, None]], 1)
     Phi = np.broadcast_to(phi, (G, 4))
@@ -309,7 +310,7 @@ def action_regions(model, path: Path, seed: int = 3) -> Path:
     return path
 
 
-def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
+def make_all(results_dir: Path, models_dir: Path, out: Path, grid: int = 101) -> list[Path]:
     from agentnet.model import load_model
 
     out.mkdir(parents=True, exist_ok=True)
@@ -341,5 +342,5 @@ def make_all(results_dir: Path, models_dir: Path, out: Path) -> list[Path]:
         if (models_dir / name).is_dir():
             m = load_model(models_dir / name)
             made.append(message_maps(m, out / f"messages_{name}.png"))
-            made.append(action_regions(m, out / f"actions_{name}.png"))
+            made.append(action_regions(m, out / f"actions_{name}.png", grid=grid))
     return made
