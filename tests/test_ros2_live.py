@@ -92,6 +92,9 @@ def test_a_live_launch_reaches_a_subscriber_as_its_bag_holds_it(tiny_model, team
     bag's of the same run; a world per step plus one per game's end; each agent's /msg once per message it sent."""
     for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):  # the in-process simulator's children: ros_live
         monkeypatch.setenv(k, ros_env[k])
+    # the child stops waiting once it has found the subscriber (0.3 to 2.1 s here): a long bound costs nothing,
+    # and a busy machine's slow discovery does not fail the test
+    monkeypatch.setenv("AGENTNET_ROS2_DISCOVERY_S", "15")
     topics = _topics(team, 3)
     sub, out = _subscriber(tmp_path, ros_env, topics)
     try:
