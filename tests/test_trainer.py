@@ -357,14 +357,18 @@ def test_tiny_scan_trains_and_learns_a_bearing(tmp_path):
     assert len(logged) == 2 and logged[1] < logged[0]
 
 
-def test_manifest_records_the_probes(tmp_path):
+def test_manifest_records_the_probes(tmp_path, monkeypatch):
+    import trainer.train
+
+    assert trainer.train.PROBE_SIZES == (3, 6, 9, 15)  # what a real run probes; here two small sizes do
+    monkeypatch.setattr(trainer.train, "PROBE_SIZES", (2, 3))
     cfg = TrainConfig(arch="deepsets", bearing_loss=0.0, iters=20, batch=16, dagger=0, n_max=3, probe_every=10,
                       probe_games=2, **TINY)
     train(cfg, tmp_path, show_progress=False)
     ev = load_model(tmp_path).manifest["evaluation"]
-    assert ev["seed"] == 777 and ev["games"] == 2
+    assert ev["seed"] == 777 and ev["games"] == 2 and ev["sizes"] == [2, 3]
     assert [p["it"] for p in ev["probes"]] == [10, 20]
-    assert set(ev["probes"][0]["ratio"]) == {"3", "6", "9", "15"}
+    assert set(ev["probes"][0]["ratio"]) == {"2", "3"}
     assert all(0.0 <= r <= 2.0 for p in ev["probes"] for r in p["ratio"].values())
 
 
