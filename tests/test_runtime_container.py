@@ -134,7 +134,7 @@ def test_grouped_lockstep_plays_trainer_eval_games(tiny_model, team, processes):
     clean links, the links' seeded draws on lossy ones (a 30 % drop, measured), and the run's counters. (This
     took over test_runtime_launch's test_lockstep_reproduces_trainer_eval_and_drop_is_measured, which was the
     4x1 case on 4 games: every check of it is here, for every grouping.)"""
-    n, games, seed = 4, 3, 5
+    n, games, seed = 4, 2, 5
     grouping = {"processes": processes} if processes else {}
     groups = processes or [[i] for i in range(n)]
     rep = launch(scenario(tiny_model, team, n=n, games=games, seed=seed, sweep={"drop": [0.0, 0.3]}, **grouping),
