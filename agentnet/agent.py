@@ -74,6 +74,12 @@ class Agent:
         # acknowledgement that follows it; between peers it would race the teammates' first messages.
         self.unsubscribe_out = unsubscribe_out
         self.recording = False  # the ctl snapshot says the run is recorded: actions carry wire.Rec
+        # Robot I/O through ROS 2 (agentnet/ros_io.py): observations come from the robot's topics, actions go
+        # out as its cmd (queued in `cmds` as (tick, action, own xy)); the roster comes from ctl "out".
+        self.via_ros = False
+        self.cmds: list[tuple[int, int, np.ndarray]] = []
+        self.out: set[int] = set()  # defenders consumed in this game (ctl "out"); a game start clears it
+        self.in_game = True  # between a game's start and its end (no simulator at all: always)
         self._new_run()
 
     def _new_run(self) -> None:
@@ -117,7 +123,7 @@ class Agent:
 
     def due(self) -> bool:
         """Work for the container's main thread, apart from observations and timers."""
-        return bool(self.outbox or self.shutdown or (self.obs is not None and not self.waiting)
+        return bool(self.outbox or self.cmds or self.shutdown or (self.obs is not None and not self.waiting)
                     or self.start_ack is not None)
 
     # Liveliness and ctl ------------------------------------------------------------------------------
@@ -160,11 +166,23 @@ class Agent:
             log.debug("agent %d: game %s starts", self.id, m.get("game"))
             self._game_start(m.get("tick"), m.get("index"))
             self.want_msgs, self.start_ack = True, m.get("game")
+            self.out, self.in_game = set(), True
         elif kind == "out":
-            if self.id in m.get("ids", ()):
+            ids = m.get("ids", ())
+            if self.id in ids:
                 log.info("agent %d: consumed at tick %s", self.id, m.get("tick"))
                 self.want_msgs = not self.unsubscribe_out
+            if self.via_ros:
+                # No roster comes with a ROS observation: the consumed are known from here. The simulator waits
+                # for this acknowledgement before the next tick's poses, so no observation overtakes it.
+                if isinstance(ids, list) and all(wire._is_int(i) and 0 <= i < wire.MAX_AGENTS for i in ids):
+                    self.out.update(ids)
+                else:
+                    self.drop("malformed", f"ctl out ids {ids!r}")
+                self.outbox.append(("act", wire.pack_act(self.last_tick, None, self.peers_mask(),
+                                                         {"run": self.run_id, "out": m["seq"]})))
         elif kind == "end":
+            self.in_game = False
             self._report(m.get("game"))
         elif kind == "shutdown":
             log.info("agent %d: simulator shutdown", self.id)
@@ -279,6 +297,25 @@ class Agent:
             self.drop("overtaken", f"obs tick {self.next_obs.tick}")
         self.next_obs = o
 
+    def observe_ros(self, o: wire.Obs) -> bool:
+        """An observation built from the robot's topics (agentnet/ros_io.py): it never waits for a ctl snapshot.
+        False when it is dropped (its tick is not after the last one)."""
+        newest = max(self.last_tick, self.next_obs.tick if self.next_obs is not None else -1)
+        if o.tick <= newest:
+            self.drop("same_tick", f"pose of tick {o.tick}: not after tick {newest}")
+            return False
+        if self.next_obs is not None:
+            self.drop("overtaken", f"obs tick {self.next_obs.tick}")
+        self.next_obs = o
+        return True
+
+    def game_of(self, tick: int) -> int:
+        """A game number for an observation of `tick` (its index: only compared with others)."""
+        return self.game_step(tick)[0]
+
+    def out_ids(self) -> set[int]:
+        return self.out
+
     def has_tick(self, tick: int) -> bool:
         """An observation of `tick` (or later) arrived: taken, to be taken, or held for its ctl snapshot."""
         return (self.last_tick >= tick or (self.next_obs is not None and self.next_obs.tick >= tick)
@@ -286,7 +323,8 @@ class Agent:
 
     def take_obs(self, o: wire.Obs, now: float) -> bool:
         """Start tick o.tick. True when this defender plays it (then psi runs on self.obs, if width > 0)."""
-        if o.game == self.game and o.tick != self.last_tick + 1:  # an observation lost (should never happen)
+        # An observation lost (should never happen). A robot's poses need not come every tick: not counted.
+        if o.game == self.game and o.tick != self.last_tick + 1 and not self.via_ros:
             self.drop("obs_gap", f"obs tick {o.tick} after {self.last_tick}")
         if self.obs is not None:  # realtime: a newer tick overtook the one still waiting
             self.drop("overtaken", f"own tick {self.tick}")
@@ -494,7 +532,10 @@ class Agent:
     def act(self, action: int) -> None:
         """mu's action for the tick being played: queue it for act/<id>."""
         rec = self._rec(self.own_msg, self.inbox) if self.recording else None
-        self.outbox.append(("act", wire.pack_act(self.tick, action, self.peers_mask(), None, rec)))
+        if self.via_ros:
+            self.cmds.append((self.tick, action, self.obs[0]))
+        if not self.via_ros or rec is not None:  # on ROS I/O, act/<id> only carries a recorded run's records
+            self.outbox.append(("act", wire.pack_act(self.tick, action, self.peers_mask(), None, rec)))
         self.acted += 1
         self.obs = None
         self.waiting = set()

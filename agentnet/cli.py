@@ -59,6 +59,50 @@ Foxglove = Annotated[int | None, typer.Option(
     "8765 (0: any free port, printed); no ROS needed (docs/ros2.md)", rich_help_panel="Live views")]
 
 
+# Robot I/O (docs/ros2.md): where observations come from and actions go.
+ROS_PANEL = "Robot I/O"
+Io = Annotated[str, typer.Option(
+    "--io", help="the robots' side: zenoh (obs/<id> and act/<id> from the simulator) or ros2 (each robot's "
+    "<prefix>/pose, <prefix>/detections and <prefix>/cmd topics; needs the ros2 extra)", rich_help_panel=ROS_PANEL)]
+RosPrefix = Annotated[str, typer.Option(
+    "--ros-prefix", help="with --io ros2: robot i's topics live under this, {id} replaced by i",
+    rich_help_panel=ROS_PANEL)]
+Frame = Annotated[str, typer.Option(
+    "--frame", help="with --io ros2: the frame of every pose, detection and command (origin: the perimeter's "
+    "centre, x: angle 0)", rich_help_panel=ROS_PANEL)]
+UnitM = Annotated[float, typer.Option(
+    "--unit-m", help="with --io ros2: metres per game unit (the perimeter's radius in metres)",
+    rich_help_panel=ROS_PANEL)]
+InputTimeout = Annotated[float, typer.Option(
+    "--input-timeout-ms", help="with --io ros2: no new pose this long after the last, the agent commands a hold "
+    "(zero twist), counted as input_timeout", rich_help_panel=ROS_PANEL)]
+RosQos = Annotated[str, typer.Option(
+    "--ros-qos", help="with --io ros2: the agent's pose and detections subscriptions, reliable (lockstep loses "
+    "nothing) or best-effort (also hears a robot that publishes sensor-data QoS)", rich_help_panel=ROS_PANEL)]
+
+
+def _ros(io: str, prefix: str, frame: str, unit_m: float, input_timeout_ms: float = 500.0,
+         qos: str = "reliable", radio: str | None = None):
+    """The --io choice: None for zenoh, else the checked agentnet.ros_io.RosSpec (rclpy is not imported here)."""
+    if io not in ("zenoh", "ros2"):
+        _fail(f"--io must be zenoh or ros2, got {io!r}")
+    if io == "zenoh":
+        return None
+    if radio:
+        _fail("--radio with --io ros2: the emulated radio reads every defender's true position from obs/<id>, and "
+              "ROS 2 topics carry none; run the radio on Zenoh I/O")
+    import importlib.util
+
+    if importlib.util.find_spec("rclpy") is None:
+        _fail("--io ros2 needs rclpy: pip install 'agentnet[ros2]' (or source a ROS 2 installation)")
+    from agentnet.ros_io import RosSpec
+
+    try:
+        return RosSpec(prefix, frame, unit_m, input_timeout_ms, qos).validate()
+    except ValueError as e:
+        _fail(str(e))
+
+
 def _live(ros2: bool, foxglove: int | None) -> dict:
     """The simulator's live views (SimConfig fields)."""
     return {"ros2": ros2, "foxglove": foxglove}
@@ -125,10 +169,15 @@ def run(
     seed: Annotated[int, typer.Option("--seed", help="link emulation seed (the simulator may set it)")] = 0,
     parent_pid: Annotated[int | None, typer.Option("--parent-pid", help="exit when this parent process is gone")]
     = None,
+    io: Io = "zenoh", ros_prefix: RosPrefix = "/robot_{id}", frame: Frame = "world", unit_m: UnitM = 1.0,
+    input_timeout_ms: InputTimeout = 500.0, ros_qos: RosQos = "reliable",
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
     multicast: Multicast = None, log_level: LogLevel = "info",
 ) -> None:
     """One defender's daemon: observation in, message out, teammates' messages in, action out.
+
+    With --io ros2 the observation is its robot's pose and detections on ROS 2 and the action goes back as the
+    robot's cmd; teammates' messages stay on Zenoh (docs/ros2.md). No simulator is needed: a robot drives it.
 
     With several ids (--id 0-4) one process hosts them all, each the same agent on the wire as in a
     process of its own, with psi and mu batched over them (docs/runtime.md, "Containers").
@@ -138,6 +187,7 @@ def run(
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
     spec = _link(link or {})
+    ros = _ros(io, ros_prefix, frame, unit_m, input_timeout_ms, ros_qos, radio)
     from agentnet.wire import check_team, parse_ids
 
     try:
@@ -160,7 +210,7 @@ def run(
     except ModelError as e:
         _fail(str(e))
     try:
-        code = Container(ids, m, team, zopts, spec, seed, parent_pid, _radio(radio)).run()
+        code = Container(ids, m, team, zopts, spec, seed, parent_pid, _radio(radio), ros).run()
     except ValueError as e:
         _fail(str(e))
     # The session is closed and the summary logged: skip the interpreter's slow teardown (torch), during
@@ -198,17 +248,20 @@ def sim(
     max_steps: Annotated[int, _play("max_steps")] = PLAY["max_steps"].default,
     link: dict | None = None,
     radio: Radio = None, record: Record = None, ros2: Ros2 = False, foxglove: Foxglove = None,
+    io: Io = "zenoh", ros_prefix: RosPrefix = "/robot_{id}", frame: Frame = "world", unit_m: UnitM = 1.0,
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
     multicast: Multicast = None, log_level: LogLevel = "info",
 ) -> None:
     """The simulator service: plays seeded games with the agents of --team and writes the results.
 
     Waits until agents 0..n-1 are alive (liveliness), up to --start-timeout. Link options set every
-    agent's inbound links through the ctl snapshot.
+    agent's inbound links through the ctl snapshot. With --io ros2 it stands in for the robots on ROS 2:
+    each in-play robot's detections and pose out, its cmd back (agents on `run --io ros2`; docs/ros2.md).
     """
     _logging(log_level)
     zopts = _zopts(connect, listen, zenoh_config, zenoh_mode, multicast)
     spec = _link(link or {})
+    ros = _ros(io, ros_prefix, frame, unit_m, radio=radio)
     from agentnet.simulator import SimConfig, SimService
     from agentnet.zconf import open_session
 
@@ -216,7 +269,7 @@ def sim(
                     mode="realtime" if rate else "lockstep", rate_hz=rate or PLAY["rate_hz"].default,
                     start_timeout_s=start_timeout, comm_deadline_ms=comm_deadline_ms, act_deadline_ms=act_deadline_ms,
                     max_age=max_age, tick_ms=tick_ms, max_steps=max_steps, link=spec.to_dict(), record=traj is not None,
-                    bag=str(record) if record else None, **_live(ros2, foxglove))
+                    bag=str(record) if record else None, **_live(ros2, foxglove), **_io(ros))
     if (spec := _radio(radio)) is not None:
         cfg.radio = spec.to_dict()
     try:
@@ -243,6 +296,13 @@ def sim(
     _write_json(json_path, res)
 
 
+def _io(ros) -> dict:
+    """SimConfig's io fields for a RosSpec (None: Zenoh I/O)."""
+    if ros is None:
+        return {}
+    return {"io": "ros2", "ros": {k: v for k, v in ros.to_dict().items() if k in ("prefix", "frame", "unit_m")}}
+
+
 def _progress_bar():
     """A rich progress bar over (sweep point, games done) callbacks; returns (callback, context)."""
     from rich.console import Console
@@ -263,7 +323,7 @@ def _progress_bar():
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
             log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None,
-            bags: Path | None = None, link: dict | None = None, live: dict | None = None) -> dict:
+            bags: Path | None = None, link: dict | None = None, live: dict | None = None, ros=None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -291,7 +351,7 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     try:
         with bar:
             return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb,
-                          on_start=started, secure=secure, bags=bags, live=live)
+                          on_start=started, secure=secure, bags=bags, live=live, ros=ros)
     except (ModelError, ValueError) as e:
         _fail(str(e))
     except Interrupted as e:
@@ -330,18 +390,22 @@ def launch(
     ros2: Ros2 = False,
     foxglove: Foxglove = None,
     link: dict | None = None,
+    io: Io = "zenoh", ros_prefix: RosPrefix = "/robot_{id}", frame: Frame = "world", unit_m: UnitM = 1.0,
+    input_timeout_ms: InputTimeout = 500.0,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
     The launcher starts its own Zenoh router; the simulator and the agents are its clients. --listen
     ENDPOINT (e.g. tcp/127.0.0.1:7600) makes the router listen there too, so an outside Zenoh session can
     connect and watch agentnet/<team>/** live (see `agentnet monitor`); --connect makes it join another
-    router or peer. No process is left behind, even on Ctrl-C.
+    router or peer. No process is left behind, even on Ctrl-C. With --io ros2 the simulator stands in for the
+    robots on ROS 2 and every agent takes its robot's topics (docs/ros2.md).
     """
     _logging(log_level)
     zopts = _zopts(connect, None, zenoh_config, None, None)
+    ros = _ros(io, ros_prefix, frame, unit_m, input_timeout_ms, radio=radio)
     rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio,
-                  bags=record, link=link, live=_live(ros2, foxglove))
+                  bags=record, link=link, live=_live(ros2, foxglove), ros=ros)
     if traj is not None:
         import numpy as np
 

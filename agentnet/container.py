@@ -21,6 +21,9 @@ shows the exit code, rather than a deaf process that still looks alive. Bad wire
 dropped and counted where it is decoded.
 One session per container, not one per hosted agent: the router then fans a message out once per
 process, not once per agent, and the process wakes once per delivery batch, not K times.
+With robot I/O on ROS 2 (`--io ros2`, agentnet/ros_io.py) each hosted agent's observation comes from its
+robot's pose and detections topics instead of obs/<id>, and its action goes out as the robot's cmd; teammates'
+messages, ctl, liveliness, statuses and reports stay on Zenoh.
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ def id_list(ids: list[int]) -> str:
 class Container:
     def __init__(self, ids: list[int], model: Model, team: str = "default", zopts: ZenohOptions | None = None,
                  link: LinkSpec | None = None, seed: int = 0, parent_pid: int | None = None,
-                 radio: RadioSpec | None = None):
+                 radio: RadioSpec | None = None, ros=None):
         if not ids or len(set(ids)) != len(ids):
             raise ValueError(f"a container hosts one or more distinct agent ids, got {ids}")
         self.model = model
@@ -85,6 +88,10 @@ class Container:
         unsubscribe_out = effective_mode(self.zopts) == "client"
         self.agents = [Agent(i, self.width, link, seed, facts, unsubscribe_out, radio) for i in sorted(ids)]
         self.by_id = {a.id: a for a in self.agents}
+        self.ros_spec = ros  # agentnet.ros_io.RosSpec: robot I/O through ROS 2
+        self.ros = None  # its AgentRos, while the process runs
+        for a in self.agents:
+            a.via_ros = ros is not None
         self.lock = threading.Lock()  # guards the agents and the state below; never held across a zenoh call
         self.wake = threading.Event()
         self.sleep_until = 0.0
@@ -229,6 +236,8 @@ class Container:
 
     def _next_timer(self) -> float:
         t = min(a.next_timer() for a in self.agents)
+        if self.ros is not None:
+            t = min(t, self.ros.next_timer())
         return min(t, self.gather_until) if any(a.next_obs is not None for a in self.agents) else t
 
     # The process -----------------------------------------------------------------------------------------
@@ -245,8 +254,9 @@ class Container:
             self.msgs = self._subscribe_msgs(z)
             self.subscribed = True
             on_obs = self._guarded("obs callback", self._on_obs)
-            subs = [z.declare_subscriber(k.obs(a.id), cb(lambda s, a=a: on_obs(a, s), indirect=False))
-                    for a in self.agents]
+            subs = [] if self.ros_spec is not None else [
+                z.declare_subscriber(k.obs(a.id), cb(lambda s, a=a: on_obs(a, s), indirect=False))
+                for a in self.agents]
             subs += [z.declare_subscriber(k.ctl, cb(self._guarded("ctl callback", self._on_ctl), indirect=False)),
                      z.liveliness().declare_subscriber(
                          k.alive("*"), cb(self._guarded("liveliness callback", self._on_alive), indirect=False),
@@ -256,6 +266,14 @@ class Container:
                            "act": z.declare_publisher(k.act(a.id), express=True, congestion_control=BLOCK)}
                     for a in self.agents}
             self._warm_up()  # before the liveliness tokens: the first game's first tick must not pay for it
+            if self.ros_spec is not None:  # before them too: the simulator waits for the topics once it sees us
+                from agentnet.ros_io import AgentRos
+
+                try:
+                    self.ros = AgentRos(self.agents, self.ros_spec, self.lock, self._wake_if_due, self._die)
+                except BaseException as e:  # loud, and before the message thread dies of the session's close
+                    self._die("ros start", e)
+                    return CRASH_EXIT
             tokens = [z.liveliness().declare_token(k.alive(a.id)) for a in self.agents]
             log.info("%s up in %.2fs: team %s, model %s (width %d, fov %d), zid %s, process %s", self.label,
                      time.monotonic() - t0, k.team, self.model.path, self.width, self.model.fov, z.zid(),
@@ -276,6 +294,8 @@ class Container:
                     t.undeclare()
                 for s in subs + ([self.msgs] if self.msgs is not None else []):
                     s.undeclare()
+                if self.ros is not None:
+                    self.ros.close()
         for a in self.agents:
             a.summary()
         return 0
@@ -300,6 +320,8 @@ class Container:
                 now = time.monotonic()
                 for a in self.agents:
                     a.timers(now)
+                if self.ros is not None:
+                    self.ros.timers(now)
                 if self._obs_ready(now):
                     self._take_observations(now)
                 self._act()
@@ -307,13 +329,21 @@ class Container:
                 out = sorted(((a.id, kind, payload) for a in self.agents for kind, payload in a.outbox),
                              key=lambda x: x[1] != "msg")
                 acks = [(a, a.start_ack) for a in self.agents if a.start_ack is not None]
+                cmds = []
                 for a in self.agents:
                     a.outbox = []
                     a.start_ack = None
+                    for tick, action, own in a.cmds:
+                        self.ros.acted(a.id, tick, action, own)
+                    a.cmds = []
+                if self.ros is not None:
+                    cmds, self.ros.cmds = self.ros.cmds, []
                 want = any(a.want_msgs for a in self.agents)
                 self.stop = self.stop or any(a.shutdown for a in self.agents)
                 self.sleep_until = min(next_poll, self._next_timer())
                 self.wake.clear()
+            if cmds:  # the robots' commands first: in lockstep the simulator waits on them
+                self.ros.publish(cmds)
             for i, kind, payload in out:
                 pubs[i][kind].put(payload)
             if want != (self.msgs is not None):
@@ -323,7 +353,7 @@ class Container:
                     payloads = [(a.id, a.start_ack_payload(g)) for a, g in acks]
                 for i, payload in payloads:
                     pubs[i]["act"].put(payload)
-            if not out:
+            if not out and not cmds:
                 self.wake.wait(max(self.sleep_until - time.monotonic(), 0.0))
             if time.monotonic() >= next_poll:
                 next_poll = time.monotonic() + POLL_S

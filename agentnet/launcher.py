@@ -56,8 +56,10 @@ class AgentProcs:
     """The processes of one launch: the agent processes (each hosting the agents of one group) and the router."""
 
     def __init__(self, model: Path, team: str, zopts: ZenohOptions, logs: Path, log_level: str = "info",
-                 groups: list[list[int]] | None = None, configs: dict[int, str] | None = None):
+                 groups: list[list[int]] | None = None, configs: dict[int, str] | None = None,
+                 agent_args: list[str] | None = None):
         self.model, self.team, self.zopts, self.logs, self.log_level = model, team, zopts, logs, log_level
+        self.agent_args = list(agent_args or [])  # more `agentnet run` options for every agent (--io ros2 ...)
         self.configs = configs or {}  # agent id -> its own zenoh config file (a secured team: its identity)
         self.groups = groups or []  # process k hosts the agents groups[k]
         self.procs: dict[int, subprocess.Popen] = {}  # process index -> its process
@@ -75,7 +77,7 @@ class AgentProcs:
         zopts = replace(self.zopts, config_file=self.configs[ids[0]]) if self.configs else self.zopts
         cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", ",".join(map(str, ids)), "--model",
                str(self.model), "--team", self.team, "--parent-pid", str(os.getpid()), "--log-level", self.log_level,
-               *zopts.to_args()]
+               *self.agent_args, *zopts.to_args()]
         out = open(self.logs / (f"agent-{ids[0]}.log" if len(ids) == 1 else f"process-{k}.log"), "ab")
         try:
             p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
@@ -242,7 +244,7 @@ def tail(path: Path, lines: int = 5) -> str:
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
            on_start=None, secure: Path | None = None, bags: Path | None = None, on_listen=None,
-           live: dict | None = None) -> dict:
+           live: dict | None = None, ros=None) -> dict:
     """Run a scenario to the end and return its report: the results dict of docs/design.md, section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
     `on_start(team, logs)` is called once the router is up, after `on_listen(endpoints)`: the endpoints the router
@@ -251,7 +253,9 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     and the router enforces the ACL.
     `bags`: record each run as a rosbag2 there (agentnet/record.py): `bags` itself for one run, bags/<field>-<value>
     for each point of a sweep.
-    `live`: the simulator's live views, SimConfig fields: {"ros2": True} (ROS 2 topics), {"foxglove": PORT}."""
+    `live`: the simulator's live views, SimConfig fields: {"ros2": True} (ROS 2 topics), {"foxglove": PORT}.
+    `ros`: an agentnet.ros_io.RosSpec: robot I/O on ROS 2, the simulator standing in for the robots and every agent
+    on `--io ros2` with these topics (docs/ros2.md)."""
     from agentnet.simulator import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
@@ -277,7 +281,11 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     # For this launch only: a caller's later processes (a test's, a script's) must get zenoh's own default.
     runtime_was = os.environ.get("ZENOH_RUNTIME")
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # this process's zenoh, if not started yet, and children
-    procs = AgentProcs(sc.model, team, None, logs, log_level, sc.processes, agent_conf)
+    io = {} if ros is None else {"io": "ros2", "ros": {"prefix": ros.prefix, "frame": ros.frame, "unit_m": ros.unit_m}}
+    agent_args = [] if ros is None else ["--io", "ros2", "--ros-prefix", ros.prefix, "--frame", ros.frame, "--unit-m",
+                                         repr(ros.unit_m), "--input-timeout-ms", repr(ros.input_timeout_ms),
+                                         "--ros-qos", ros.qos]
+    procs = AgentProcs(sc.model, team, None, logs, log_level, sc.processes, agent_conf, agent_args)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -323,7 +331,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                 cfg = SimConfig(**{**play_of(sc), "fov": fov}, team=team, link=link.to_dict(), links=sc.links,
                                 radio=radio.to_dict() if radio else {},
                                 expect=sc.agents, record=record, shutdown=j == len(points) - 1,
-                                run_id=f"{team}-{j}", bag=str(bag) if bag else None, **(live or {}))
+                                run_id=f"{team}-{j}", bag=str(bag) if bag else None, **(live or {}), **io)
                 def prog(d: int, g: int, j: int = j) -> None:  # after each game, before any shutdown
                     for key, mb in procs.rss_mb().items():
                         rss[key] = max(rss.get(key, 0.0), mb)

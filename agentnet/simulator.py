@@ -10,6 +10,11 @@ docs/design.md, section 7 with the expert's captures on the same games beside th
 Modes: lockstep (wait for every live agent's action, up to a deadline; reproducible) and realtime
 (step at a fixed rate with whatever actions arrived).
 
+With io "ros2" it stands in for the robots on ROS 2 (agentnet/ros_io.py, docs/ros2.md): each in-play robot's
+detections and pose go out on its topics instead of obs/<id>, and its cmd comes back as its action; statuses,
+reports, ctl and liveliness stay on Zenoh. A ROS observation carries no roster, so in lockstep every live agent
+acknowledges each ctl "out" before the next tick's poses go out.
+
 It lives in the runtime so that `sim` stays a pure game library (numpy/scipy only); the caller opens
 the session (agentnet.zconf), so the service itself has no network settings.
 """
@@ -44,6 +49,8 @@ BLOCK = zenoh.CongestionControl.BLOCK  # observations, actions and ctl are never
 TAP_KEYS = {"writer": "bag", "ROS 2 topics": "ros2", "Foxglove view": "foxglove"}  # the report's entries
 STATE_EVERY_S = 0.5  # while waiting for agents, the ctl snapshot is re-sent this often
 MISSED_WARN = 0.01  # a run where more of the awaited actions missed their tick says so (report, summary)
+IO = ("zenoh", "ros2")
+MATCH_POLL_S = 0.02  # how often the ROS 2 stand-in looks again whether a robot's topics are matched
 
 
 @dataclass(kw_only=True)
@@ -64,6 +71,8 @@ class SimConfig(Play):
     foxglove: int | None = None  # serve a live Foxglove view on this port (agentnet/foxglove_live.py)
     shutdown: bool = True  # tell the agents to exit at the end
     run_id: str | None = None
+    io: str = "zenoh"  # the robots' side: obs/act on Zenoh, or "ros2": a stand-in on ROS 2 topics (ros_io.py)
+    ros: dict = field(default_factory=dict)  # with io ros2: agentnet.ros_io.RosSpec fields (prefix, frame, unit_m)
 
     def validate(self) -> SimConfig:
         if self.fov is not None:
@@ -77,6 +86,11 @@ class SimConfig(Play):
             RadioSpec.from_dict(self.radio, "radio")
         if any(not 0 <= i < self.n for i in self.expect or []):
             raise ValueError(f"expect holds ids outside 0..{self.n - 1}")
+        if self.io not in IO:
+            raise ValueError(f"io must be {' or '.join(IO)}, got {self.io!r}")
+        if self.io == "ros2" and self.radio:
+            raise ValueError("--radio with --io ros2: the emulated radio reads every defender's true position from "
+                             "obs/<id>, and ROS 2 topics carry none; run the radio on Zenoh I/O")
         return self
 
 
@@ -122,6 +136,8 @@ class SimService:
         self.game_start: list[int] | None = None  # [first tick, index] of the game being played
         self.link = dict(cfg.link)
         self.links = list(cfg.links)
+        self.standin = None  # io ros2: the robots' stand-in on ROS 2 (agentnet.ros_io.StandIn)
+        self.out_ack: dict[int, int] = {}  # io ros2: agent -> the latest ctl "out" seq it acknowledged
 
     # Zenoh callbacks (network thread): decode, update, notify; never block -----------------------------
 
@@ -160,17 +176,34 @@ class SimService:
                     self.synced[i] = run
                     if run == self.run_id and "game" in a.info:
                         self.game_ack[i] = a.info["game"]
+                    if run == self.run_id and wire._is_int(a.info.get("out")):
+                        self.out_ack[i] = a.info["out"]
                 self.cv.notify_all()
-            if a.action is None:
+            if a.action is None or self.standin is not None:  # on ROS I/O an action counts as its cmd
                 return
-            if a.tick != self.tick or i not in self.awaited:
-                self.drops["late_act" if a.tick < self.tick else "unexpected_act"] += 1
-            elif i in self.acts:
-                self.drops["duplicate_act"] += 1
-            else:
-                self.acts[i] = a.action
-                if len(self.acts) >= len(self.awaited):
-                    self.cv.notify_all()
+            self._take_act(i, a.tick, a.action)
+
+    def _on_cmd(self, i: int, tick: int, action: int) -> None:
+        """Robot i's cmd on ROS 2 (the executor's thread), read back as an action."""
+        with self.cv:
+            self._take_act(i, tick, action)
+
+    def _on_bad_cmd(self, i: int, reason: str) -> None:
+        """A cmd that is not an action (wrong frame, not finite): dropped, counted as malformed."""
+        with self.cv:
+            self.drops["malformed"] += 1
+        log.debug("robot %d: cmd dropped: %s", i, reason)
+
+    def _take_act(self, i: int, tick: int, action: int) -> None:
+        """Under self.cv: agent i's action for `tick`."""
+        if tick != self.tick or i not in self.awaited:
+            self.drops["late_act" if tick < self.tick else "unexpected_act"] += 1
+        elif i in self.acts:
+            self.drops["duplicate_act"] += 1
+        else:
+            self.acts[i] = action
+            if len(self.acts) >= len(self.awaited):
+                self.cv.notify_all()
 
     def _on_alive(self, s: zenoh.Sample) -> None:
         try:
@@ -233,7 +266,9 @@ class SimService:
         if not ids <= self.alive or any(self.synced.get(i) != self.run_id for i in ids):
             return False
         everyone = self.alive & set(range(self.cfg.n))
-        return all(wire.mask(everyone - {a}) & ~self.peers.get(a, 0) == 0 for a in everyone)
+        if any(wire.mask(everyone - {a}) & ~self.peers.get(a, 0) for a in everyone):
+            return False
+        return self.standin is None or self.standin.matched(ids)  # else a robot's first messages are lost
 
     def wait_ready(self, ids, timeout: float) -> bool:
         """Wait until `ids` are ready (re-sending the snapshot now and then); False at the timeout."""
@@ -253,7 +288,8 @@ class SimService:
                     return True
                 if now >= end:
                     return False
-                self.cv.wait(min(end, next_state) - now)
+                # ROS discovery notifies nobody: look again soon
+                self.cv.wait(min(end, next_state, now + MATCH_POLL_S if self.standin is not None else end) - now)
 
     # The run -----------------------------------------------------------------------------------------------
 
@@ -262,13 +298,21 @@ class SimService:
         cb = zenoh.handlers.Callback
         subs = [self.z.declare_subscriber(k.act("*"), cb(self._on_act, indirect=False)),
                 self.z.liveliness().declare_subscriber(k.alive("*"), cb(self._on_alive, indirect=False), history=True)]
-        pubs = [self.z.declare_publisher(k.obs(i), express=True, congestion_control=BLOCK) for i in range(c.n)]
-        self._open_taps()
+        if c.io == "ros2":
+            from agentnet.ros_io import RosSpec, StandIn
+
+            self.standin = StandIn(RosSpec(**c.ros), c.n, self._on_cmd, self._on_bad_cmd)
+            pubs = []
+        else:
+            pubs = [self.z.declare_publisher(k.obs(i), express=True, congestion_control=BLOCK) for i in range(c.n)]
         try:
+            self._open_taps()
             out = self._run(pubs)
         finally:
             for s in subs + pubs:
                 s.undeclare()
+            if self.standin is not None:
+                self.standin.close()
             closed = [(t, t.close()) for t in self.taps]
         for t, figures in closed:
             if figures.get("error"):
@@ -424,9 +468,13 @@ class SimService:
             t.tick(tick, self.game, self.game_start[1], self.game_step, state.phi[0], state.d_alive[0],
                           state.p[0], state.i_alive[0])
         t0 = time.monotonic()
-        for i in in_play:
-            pubs[i].put(wire.pack_obs(tick, self.game, True, roster, self.ctl_seq, own[i].tobytes(),
-                                      intr[i][seen[i]].tobytes(), team))
+        if self.standin is not None:
+            for i in in_play:
+                self.standin.publish(i, tick, own[i], intr[i][seen[i]])
+        else:
+            for i in in_play:
+                pubs[i].put(wire.pack_obs(tick, self.game, True, roster, self.ctl_seq, own[i].tobytes(),
+                                          intr[i][seen[i]].tobytes(), team))
         if c.mode == "lockstep":
             end = t0 + c.act_deadline_ms / 1000.0
             with self.cv:
@@ -458,12 +506,24 @@ class SimService:
         step(state, a)
         out = np.flatnonzero(before & ~state.d_alive[0])
         if out.size:
-            self._ctl("out", ids=out.tolist(), tick=tick)
+            seq = self._ctl("out", ids=out.tolist(), tick=tick)
+            if self.standin is not None and c.mode == "lockstep":
+                self._wait_out_acks(seq)
         for t in self.taps:
             t.stepped(tick, acts, sorted(missing), out.tolist(),
                              np.flatnonzero(i_before & ~state.i_alive[0]).tolist(), int(state.captures[0]) - caps,
                              int(state.breaches[0]) - brs, self.game, self.game_step, before)
         return latency
+
+    def _wait_out_acks(self, seq: int) -> None:
+        """ROS lockstep: a ROS observation carries no roster, so every live agent must know who is out before the
+        next tick's poses go out (on another transport than the ctl, they could overtake it)."""
+        with self.cv:
+            ok = self.cv.wait_for(lambda: all(self.out_ack.get(i, -1) >= seq for i in self.alive
+                                              if self.synced.get(i) == self.run_id),
+                                  timeout=self.cfg.act_deadline_ms / 1000.0)
+        if not ok:
+            log.warning("tick %d: not every agent acknowledged ctl out %d in time", self.tick, seq)
 
     def _collect_reports(self, timeout: float = 2.0) -> None:
         """Agents answer each ctl end with their counters so far; wait for every live agent's answer to the
