@@ -28,7 +28,7 @@ import re
 import time
 from collections import Counter
 
-from agentnet.ros_messages import RunMessages
+from agentnet.ros_messages import RunMessages, ros_name
 from agentnet.tap import dispatch, drain, serve
 
 log = logging.getLogger("agentnet.ros_live")
@@ -41,12 +41,6 @@ MATCH_BUDGET_S = 3.0  # all those waits of a run together (a subscriber with an 
 ACK_S = 5.0  # at the end: the last messages acknowledged by every reliable subscriber
 DEPTH = 1000
 LATCHED = ("scenario", "model/manifest")  # once per run: kept for late subscribers
-
-
-def ros_name(topic: str) -> str:
-    """A bag's topic as a valid ROS 2 name: a character other than a letter, digit, '_' or '/' becomes '_', and a
-    name part that starts with a digit gets a leading '_' (the launcher's teams are `<scenario>-<pid>`)."""
-    return re.sub(r"/(?=\d)", "/_", re.sub(r"[^A-Za-z0-9_/]", "_", topic))
 
 
 def msg_class(msgtype: str):

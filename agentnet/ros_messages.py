@@ -13,6 +13,7 @@ per simulated second, from 0 at the run's first tick); in realtime, the wall clo
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -66,6 +67,13 @@ def link_figures(c: np.ndarray) -> dict:
 Emit = Callable[[str, str, int, bytes], None]  # (topic, msgtype, stamp in ns, CDR bytes)
 
 
+def ros_name(topic: str) -> str:
+    """A topic as a valid ROS 2 name, the same in a bag and live: a character other than a letter, digit, '_' or
+    '/' becomes '_', and a name part that starts with a digit gets a leading '_' (the launcher's teams are
+    `<scenario>-<pid>`: its bag and live topics read /crash_restart_4242/world)."""
+    return re.sub(r"/(?=\d)", "/_", re.sub(r"[^A-Za-z0-9_/]", "_", topic))
+
+
 class RunMessages:
     """A run's events in, its ROS 2 messages out through `emit`, in the order they are to be written.
 
@@ -74,7 +82,7 @@ class RunMessages:
     statistics still held back (those of a tick wait until its agents' records are likely in)."""
 
     def __init__(self, team: str, emit: Emit, realtime: bool = False):
-        self.ns, self.realtime, self.emit = f"/{team}", realtime, emit
+        self.ns, self.realtime, self.emit = ros_name(f"/{team}"), realtime, emit
         self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
         self.links = LinkCounts()
         self.malformed = 0  # agents' records that failed the wire checks (dropped)

@@ -261,7 +261,8 @@ def test_recorded_launch_holds_the_games_and_every_link_decision(tiny_model, tea
     seen = _deserialize_all(bag)
     assert all(t.startswith(STANDARD) for t in seen), seen
     b = read_bag(bag)
-    assert b["team"] == team and b["scenario"]["scenario"]["faults"] == sc.to_dict()["faults"]
+    assert b["team"] == team.replace("-", "_")  # its topics' namespace: the team as a ROS 2 name
+    assert b["scenario"]["config"]["team"] == team and b["scenario"]["scenario"]["faults"] == sc.to_dict()["faults"]
     assert b["manifest"]["width"] == 2
 
     # The games, rebuilt from the bag alone, are the report's, step for step.
@@ -355,7 +356,8 @@ def test_a_recorded_sweep_makes_a_bag_per_point_and_replays(tiny_model, team, tm
     heads = [k for k, ln in enumerate(lines) if ln.startswith(("drop-0.0:", "drop-0.6:"))]
     assert [lines[k].split(":")[0] for k in heads] == ["drop-0.0", "drop-0.6"]  # both bags, in name order
     for k, run in zip(heads, rep["runs"], strict=True):
-        assert f"team {team}, {sum(g['steps'] for g in run['results'][0]['per_game'])} steps" in lines[k]
+        steps = sum(g["steps"] for g in run["results"][0]["per_game"])
+        assert f"team {team.replace('-', '_')}, {steps} steps" in lines[k]
         for j, g in enumerate(run["results"][0]["per_game"]):
             assert lines[k + 2 + j].startswith(f"{j:>5} {g['index']:>6} {g['policy']:>9} {g['breaches']:>9} "
                                                f"{g['steps']:>6}")
