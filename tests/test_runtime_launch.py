@@ -184,9 +184,12 @@ def test_an_interrupt_raised_inside_a_log_record_is_not_swallowed():
 
 
 def test_agent_stops_cleanly_on_sigterm(tiny_model, team):
+    # faulthandler: an agent that does not stop is made to print every thread's stack (SIGABRT), so a failure
+    # says where it hung (in one full-suite run it did not stop within 20 s; alone, 95 of 95 stopped within 0.6 s)
     p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "run", "--id", "0", "--model", str(tiny_model),
                           "--team", team, "--parent-pid", str(os.getpid()), "--no-multicast"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env={**os.environ, "PYTHONFAULTHANDLER": "1"})
     deadline = time.monotonic() + 30
     lines = []
     while time.monotonic() < deadline:
@@ -195,7 +198,11 @@ def test_agent_stops_cleanly_on_sigterm(tiny_model, team):
         if "up in" in line:
             break
     p.send_signal(signal.SIGTERM)
-    out = "".join(lines) + p.communicate(timeout=20)[0]
+    try:
+        out = "".join(lines) + p.communicate(timeout=20)[0]
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGABRT)
+        pytest.fail("no exit 20 s after SIGTERM; its threads:\n" + "".join(lines) + p.communicate(timeout=20)[0])
     assert p.returncode == 0, out
     assert "exits: 0 ticks acted" in out
 
