@@ -18,6 +18,11 @@ step (Tolstaya et al.'s delayed aggregation):
     r     = max_k sigma_r([msg_k(t-1), own])          over the messages it heard at t-1, its own included
     msg_t = quantize(tau([rho, r]))
 Training unrolls that on a static state (K exchange rounds, one hop each): the game moves little per step.
+With angle_byte, byte 0 is not learned: it is the sender's angle on 256 levels (sim.baselines.quantize_angle,
+what `engineered` sends), mu's scan places the teammate at that angle, and the bytes after it are free.
+With relay_items (a relay, angle_byte, w = 3), psi is fixed too: bytes 1 and 2 are the angles of the teammates
+it heard the step before farthest counter-clockwise and clockwise of it, and mu inserts those into the scan as
+items of their own ("relayed"), one per angle not already heard directly.
 
 TeamNet.forward runs the whole team at once (training); TeamNet.psi and TeamNet.mu run one agent per
 row, and trainer/export.py scripts them into psi.pt and mu.pt.
@@ -28,6 +33,7 @@ F = feat, d = scan_dim.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
 import torch
@@ -67,6 +73,13 @@ class Config:
     scan_layers: int = option(2, "scan: stacked bidirectional GRU layers.", min=1)
     relay: bool = option(False, "psi also reads the messages the agent heard the step before (sigma_r, a max "
                          "over them), so news travels beyond one radio hop, one hop per step.")
+    angle_byte: bool = option(False, "scan: byte 0 of each message is the sender's angle on 256 levels, as "
+                              "engineered sends it, not learned: the scan places each teammate there, no bearing "
+                              "loss is needed, and the bytes after it are free.")
+    relay_items: bool = option(False, "With --relay --angle-byte --width 3: psi is fixed, not learned: bytes 1 and "
+                               "2 are the angles of the teammates it heard the step before farthest counter-"
+                               "clockwise and clockwise of it (its own when none), and mu inserts them into the "
+                               "scan as items flagged relayed. Only mu learns.")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -87,8 +100,14 @@ class Config:
         return cls(**kw)
 
     def problems(self) -> list[str]:
-        """Every setting outside its declared rule, named as its command-line option."""
-        return problems(self, name=flag)
+        """Every setting outside its declared rule, named as its command-line option, then the settings that
+        cannot go together."""
+        out = problems(self, name=flag)
+        if self.angle_byte and (self.arch != "scan" or self.width < 1):
+            out.append("--angle-byte needs --arch scan and --width >= 1")
+        if self.relay_items and not (self.relay and self.angle_byte and self.width == 3):
+            out.append("--relay-items needs --relay --angle-byte --width 3")
+        return out
 
 
 def mlp(n_in: int, hidden: int, n_out: int, layers: int) -> nn.Sequential:
@@ -125,6 +144,36 @@ def quantize(x: torch.Tensor) -> torch.Tensor:
     return x + (torch.round(x * LEVELS) / LEVELS - x).detach()
 
 
+def angle_code(own: torch.Tensor) -> torch.Tensor:
+    """The fixed angle byte (sim.baselines.quantize_angle) of agents at own (..., 2) -> (..., 1), 0..255 as
+    floats."""
+    phi = torch.remainder(torch.atan2(own[..., 1], own[..., 0]), 2 * math.pi)
+    return torch.remainder(torch.round(phi * (256 / (2 * math.pi))), 256.0).unsqueeze(-1)
+
+
+def code_unit(code: torch.Tensor) -> torch.Tensor:
+    """Angle bytes (...) as 0..255 floats -> the unit vectors (..., 2) they stand for."""
+    phi = code * (2 * math.pi / 256)
+    return torch.stack([torch.cos(phi), torch.sin(phi)], -1)
+
+
+def circ(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Offset of angle bytes b from a, in levels, in [-128, 127] (broadcast)."""
+    return torch.remainder(b - a + 128, 256.0) - 128
+
+
+def farthest(own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
+    """relay_items' psi: own (..., 2), the messages heard the step before vals (..., J, 3) (values, byte / 255),
+    heard (..., J) -> the message (..., 3) as bytes 0..255 (floats): the agent's angle byte, then the angle
+    bytes of the heard teammates farthest counter-clockwise and clockwise of it (its own when none)."""
+    me = angle_code(own)  # (..., 1)
+    off = circ(me, torch.round(vals[..., 0] * 255.0)) * heard.to(vals.dtype)  # (..., J); 0 where not heard
+    pad = me * 0  # nothing heard: the agent itself on both sides
+    ccw = torch.cat([off, pad], -1).amax(-1, keepdim=True)
+    cw = torch.cat([off, pad], -1).amin(-1, keepdim=True)
+    return torch.cat([me, torch.remainder(me + ccw, 256.0), torch.remainder(me + cw, 256.0)], -1)
+
+
 def rotate_into(own: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     """Points (..., J, 2) in the frame where the agent at `own` (..., 2) sits on +x."""
     c, s = own[..., 0:1], own[..., 1:2]
@@ -159,6 +208,10 @@ class BiGRU(nn.Module):
     def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
         """me (K, d), items x (K, I, d) at bearings b (K, I), present where ok -> (K, 2d) at the agent."""
         h, on, at = bearing_order(me, x, b, ok)  # (K, T, d), (K, T, 1), (K,)
+        # The absent items stand in front, where from a zero state they leave every state at zero: the GRUs
+        # need only the longest run of present ones (under a radio most teammates' slots are empty).
+        cut = h.shape[1] - int(on.sum(1).max())
+        h, on, at = h[:, cut:], on[:, cut:], at - cut
         for gru in self.grus:
             h = gru(h)[0] * on  # (K, T, 2d); zero where absent, so the next layer ignores those slots
         return h[torch.arange(x.shape[0], device=x.device), at]
@@ -170,8 +223,14 @@ class Scan(nn.Module):
     def __init__(self, cfg: Config):
         super().__init__()
         H, F, L, d = cfg.hidden, cfg.feat, cfg.layers, cfg.scan_dim
-        self.width = cfg.width
-        self.sigma = mlp(max(cfg.width, 1), H, F + 2, L)  # -> (features, bearing as a 2-vector)
+        self.width, self.angle_byte, self.relay_items = cfg.width, cfg.angle_byte, cfg.relay_items
+        if cfg.angle_byte:  # the bearing is byte 0; sigma reads it and what follows (bytes 1-2 of relay_items
+            # as the angles they are), both in the receiver's frame
+            self.sigma = mlp(2 + (4 if cfg.relay_items else cfg.width - 1), H, F, L)
+        else:
+            self.sigma = mlp(max(cfg.width, 1), H, F + 2, L)  # -> (features, bearing as a 2-vector)
+        if cfg.relay_items:
+            self.relay_in = nn.Linear(4, d)  # a relayed angle and the teammate that relayed it; its bias: the flag
         self.self_in = nn.Linear(2 * F, d)
         self.intr_in = nn.Linear(F + 2, d)
         self.mate_in = nn.Linear(F + 2, d)
@@ -183,6 +242,43 @@ class Scan(nn.Module):
         out = self.sigma(vals)
         return out[..., :-2], out[..., -2:] / (out[..., -2:].norm(2, -1, True) + 1e-6)
 
+    def relayed_items(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """relay_items: the angles that heard messages relay (bytes 1, 2), each kept once and only where no
+        message heard directly (nor the agent itself) is within one level of it: own (K, 2), vals (K, J, 3),
+        heard (K, J) -> items (K, 2J, d), bearings (K, 2J), present (K, 2J)."""
+        codes = torch.round(vals * 255.0)  # (K, J, 3)
+        me = angle_code(own)  # (K, 1)
+        rel = torch.cat([codes[..., 1], codes[..., 2]], 1)  # (K, 2J)
+        by = torch.cat([codes[..., 0], codes[..., 0]], 1)  # who relayed each
+        ok = torch.cat([heard, heard], 1) & (rel != by)  # a sender with nobody on that side sends itself
+        direct = torch.cat([me, codes[..., 0]], 1)  # (K, J + 1)
+        direct_ok = torch.cat([heard.new_ones(heard.shape[0], 1), heard], 1)
+        near = (circ(rel.unsqueeze(-1), direct.unsqueeze(1)).abs() <= 1) & direct_ok.unsqueeze(1)  # (K, 2J, J + 1)
+        ok = ok & ~near.any(-1)
+        T = rel.shape[1]
+        dup = (circ(rel.unsqueeze(-1), rel.unsqueeze(1)).abs() <= 1) & ok.unsqueeze(1)  # (K, c, c'): c' near c
+        earlier = torch.ones(T, T, dtype=torch.bool, device=own.device).tril(-1)  # c' < c
+        ok = ok & ~(dup & earlier).any(-1)
+        ru, rb = rotate_into(own, code_unit(rel)), rotate_into(own, code_unit(by))
+        x = self.relay_in(torch.cat([ru, rb], -1))
+        return x, torch.atan2(ru[..., 1], ru[..., 0]), ok
+
+    def teammates(self, own: torch.Tensor, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Heard messages vals (K, J, w) -> sigma's features (K, J, F) and the sender's bearing in the receiver's
+        frame (K, J, 2)."""
+        if self.angle_byte:
+            codes = torch.round(vals * 255.0)
+            ru = rotate_into(own, code_unit(codes[..., 0]))
+            if self.relay_items:
+                rest = torch.cat([rotate_into(own, code_unit(codes[..., 1])),
+                                  rotate_into(own, code_unit(codes[..., 2]))], -1)
+            else:
+                rest = vals[..., 1:]
+            return self.sigma(torch.cat([ru, rest], -1)), ru
+        f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
+        return f, rotate_into(own, u)
+
     def forward(self, own: torch.Tensor, rho: torch.Tensor, a: torch.Tensor, intr: torch.Tensor,
                 intr_mask: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
         """own (K, 2), rho (K, 2F), a = rho_a per intruder (K, M, F), intr (K, M, 2), intr_mask (K, M),
@@ -192,11 +288,15 @@ class Scan(nn.Module):
         bear = [torch.atan2(ri[..., 1], ri[..., 0])]  # (K, M) bearing relative to the agent, (-pi, pi]
         valid = [intr_mask]
         if self.width > 0:
-            f, u = self.decode(vals)  # (K, J, F), (K, J, 2)
-            ru = rotate_into(own, u)
+            f, ru = self.teammates(own, vals)
             items.append(self.mate_in(torch.cat([f, ru], -1)))
             bear.append(torch.atan2(ru[..., 1], ru[..., 0]))
             valid.append(heard)
+        if hasattr(self, "relay_in"):  # relay_items (resolved when TorchScript compiles)
+            x, b, ok = self.relayed_items(own, vals, heard)
+            items.append(x)
+            bear.append(b)
+            valid.append(ok)
         x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
         return self.nu(torch.cat([rho, self.core(self.self_in(rho), x, b, ok)], -1))
 
@@ -208,12 +308,14 @@ class TeamNet(nn.Module):
             raise ValueError("; ".join(problems))
         self.cfg = cfg
         self.body_frame, self.width, self.feat = cfg.body_frame, cfg.width, cfg.feat  # for TorchScript
+        self.angle_byte = cfg.angle_byte
         H, F, L = cfg.hidden, cfg.feat, cfg.layers
         w = max(cfg.width, 1)  # width 0 keeps a dummy output, so every width has one shape
         self.rho_d = mlp(2, H, F, L)
         self.rho_a = mlp(6 if cfg.body_frame else 2, H, F, L)
-        self.tau = mlp((3 if cfg.relay else 2) * F, H, w, L)
-        if cfg.relay:
+        if not cfg.relay_items:  # relay_items' psi is fixed (farthest): nothing of psi learns
+            self.tau = mlp((3 if cfg.relay else 2) * F, H, w, L)
+        if cfg.relay and not cfg.relay_items:
             self.sigma_r = mlp(w + 2, H, F, L)  # a heard message and the agent's own position -> relay features
         if cfg.arch == "scan":
             self.scan = Scan(cfg)  # holds sigma and nu
@@ -228,10 +330,17 @@ class TeamNet(nn.Module):
         a = self.rho_a(intruder_features(own, intr, self.body_frame)) * intr_mask.unsqueeze(-1).float()
         return torch.cat([self.rho_d(own), a.sum(-2)], -1), a
 
-    def message(self, rho: torch.Tensor) -> torch.Tensor:
-        """tau: rho (..., 2F), or [rho, r] (..., 3F) for a relay -> the message's w values in [0, 1], not yet on
-        the 256-level grid."""
-        return torch.sigmoid(self.tau(rho))[..., : self.width]
+    def message(self, rho: torch.Tensor, own: torch.Tensor | None = None) -> torch.Tensor:
+        """tau: rho (..., 2F), or [rho, r] (..., 3F) for a relay, of agents at own (..., 2) (needed with
+        angle_byte) -> the message's w values in [0, 1], not yet on the 256-level grid (with angle_byte, byte 0
+        is on it already)."""
+        if hasattr(self, "tau"):
+            out = torch.sigmoid(self.tau(rho))
+            if self.angle_byte:
+                assert own is not None, "angle_byte: message() needs the agents' positions"
+                return torch.cat([angle_code(own) / 255.0, out[..., : self.width - 1]], -1)  # LEVELS
+            return out[..., : self.width]
+        return rho.new_zeros(list(rho.shape[:-1]) + [self.width])  # relay_items says farthest()
 
     def relayed(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
         """sigma_r, then a max: own (..., 2), the values of the messages heard the step before vals (..., J, w),
@@ -245,10 +354,12 @@ class TeamNet(nn.Module):
             heard: torch.Tensor) -> torch.Tensor:
         """One agent per row: own (K, 2), intr (K, M, 2), intr_mask (K, M), and for a relay the values of the
         messages it heard the step before vals (K, J, w), heard (K, J) -> its message, uint8 (K, w)."""
+        if not hasattr(self, "tau"):  # relay_items: fixed bytes (resolved when TorchScript compiles)
+            return farthest(own, vals, heard).to(torch.uint8)
         rho = self.perceive(own, intr, intr_mask)[0]
         if hasattr(self, "sigma_r"):  # resolved when TorchScript compiles
             rho = torch.cat([rho, self.relayed(own, vals, heard)], -1)
-        return torch.round(self.message(rho) * 255.0).to(torch.uint8)  # LEVELS: TorchScript reads no imported constant
+        return torch.round(self.message(rho, own) * 255.0).to(torch.uint8)  # LEVELS: TorchScript reads no import
 
     def mu(self, own: torch.Tensor, intr: torch.Tensor, intr_mask: torch.Tensor, vals: torch.Tensor,
            heard: torch.Tensor) -> torch.Tensor:
@@ -276,16 +387,23 @@ class TeamNet(nn.Module):
         -1 for none (latency; sim.link.Inbox)."""
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
-        if hasattr(self, "sigma_r"):
+        if not hasattr(self, "tau"):  # relay_items: psi's fixed bytes, exchanged round by round
+            msg = farthest(own, own.new_zeros(B, N, 1, 3), agent_mask.new_zeros(B, N, 1)) / 255.0
+            for mask in rounds:
+                ok = agent_mask.unsqueeze(1).expand(B, N, N) if mask is None else agent_mask.unsqueeze(1) & mask
+                msg = farthest(own, msg.unsqueeze(1).expand(B, N, N, 3), ok) / 255.0
+            rho_t = rho
+        elif hasattr(self, "sigma_r"):
             r = rho.new_zeros(B, N, self.feat)  # the first step: nothing heard before
             for mask in rounds:
-                prev = quantize(self.message(torch.cat([rho, r], -1)))  # (B, N, w)
+                prev = quantize(self.message(torch.cat([rho, r], -1), own))  # (B, N, w)
                 ok = agent_mask.unsqueeze(1).expand(B, N, N) if mask is None else agent_mask.unsqueeze(1) & mask
                 r = self.relayed(own, prev.unsqueeze(1).expand(B, N, N, prev.shape[-1]), ok)
             rho_t = torch.cat([rho, r], -1)
         else:
             rho_t = rho
-        msg = quantize(self.message(rho_t))  # (B, N, w)
+        if hasattr(self, "tau"):
+            msg = quantize(self.message(rho_t, own))  # (B, N, w)
         recv = agent_mask.unsqueeze(1).expand(B, N, N)  # (B, receiver, sender): present senders
         if heard is not None:
             recv = recv & heard  # ... whose message arrived
@@ -299,7 +417,7 @@ class TeamNet(nn.Module):
             K = B * N
             logits = self.scan(own.reshape(K, 2), rho.reshape(K, -1), a.reshape(K, M, -1), intr.reshape(K, M, 2),
                                intr_mask.reshape(K, M), team.reshape(K, N, -1), recv.reshape(K, N)).reshape(B, N, 3)
-            if self.width:
+            if self.width and not self.angle_byte:  # with angle_byte the bearing is exact
                 err = 1 - (self.scan.decode(msg)[1] * own).sum(-1)
         else:
             s = rho.new_zeros(B, N, self.feat)
@@ -325,7 +443,7 @@ class TeamNet(nn.Module):
         if used.numel():
             flat = lambda x: x.reshape((B * A1,) + x.shape[2:])[used]  # noqa: E731
             rho = self.perceive(flat(own), flat(intr), flat(intr_mask))[0]  # (P, N, 2F)
-            table = table.index_copy(0, used, quantize(self.message(rho)))
+            table = table.index_copy(0, used, quantize(self.message(rho, flat(own))))
         sender = torch.arange(N).view(1, 1, N).expand(B, N, N)
         return table[row, sender], arrived  # (B, N, N, w)
 
