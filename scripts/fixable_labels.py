@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
+import numpy as np
 import torch
 
 from sim.report import write_results
 from trainer.evaluate import load_policy, parse_sizes
-from trainer.labels import label_set, play_static, summary
+from trainer.labels import LabelSet, label_set, play_static, summary
 
 
 def fmt(x) -> str:
@@ -32,6 +34,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2026, help="seed of the states (held out: not a training seed)")
     ap.add_argument("--rounds", type=int, default=3, help="message exchanges on each state before mu's action")
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--cache", help="folder to keep the label sets in (labels_n{n}_R{R}_{states}_{seed}.npz), so "
+                    "that another policy is scored on the same labels without labelling again")
     a = ap.parse_args()
     torch.set_num_threads(1)
     pols = {name: load_policy(name)[0] for name in a.policies}
@@ -41,7 +45,7 @@ def main() -> None:
     for n in parse_sizes(a.sizes):
         for R in (float(r) for r in a.ranges.split(",")):
             t = time.process_time()
-            ls = label_set(n, R, a.states, a.seed)
+            ls = cached(a.cache, n, R, a.states, a.seed)
             s = summary(ls)
             s["label_cpu_s"] = round(time.process_time() - t, 1)
             out["rows"].append({"policy": None, **s})
@@ -59,6 +63,21 @@ def main() -> None:
                       f"{fmt(s['fixable_accuracy']['component'])} | {fmt(s['one_hop_agreement'])} |", flush=True)
     if a.json:
         write_results(a.json, out, indent=1)
+
+
+def cached(folder: str | None, n: int, R: float, states: int, seed: int) -> LabelSet:
+    if folder is None:
+        return label_set(n, R, states, seed)
+    path = Path(folder) / f"labels_n{n}_R{R:g}_{states}_{seed}.npz"
+    if path.exists():
+        z = np.load(path)
+        return LabelSet(n, R, seed, z["phi"], z["p"], z["act"], z["employed"],
+                        {k[6:]: z[k] for k in z.files if k.startswith("level_")})
+    ls = label_set(n, R, states, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, phi=ls.phi, p=ls.p, act=ls.act, employed=ls.employed,
+                        **{f"level_{k}": v for k, v in ls.levels.items()})
+    return ls
 
 
 def _expert(obs):

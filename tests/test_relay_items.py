@@ -151,3 +151,31 @@ def test_ratio_se_counts_states_as_clusters():
     mask = np.array([[True, True], [True, True], [True, False]])
     r, se, n = ratio_se(hit, mask)
     assert (r, n) == (0.6, 5) and 0 < se < 0.5
+
+
+def test_beyond_counts_bins_the_unheard_teammates():
+    from trainer.train import beyond_counts
+
+    phi = np.array([[0.0, 0.3, 2.0, -2.0, np.pi - 0.01]])
+    own = unit(phi)  # (1, 5, 2)
+    heard = torch.from_numpy(hears(phi, 0.8))
+    c = beyond_counts(own, torch.ones(1, 5, dtype=torch.bool), heard)[0, 0]  # agent 0: hears 1, not 2, 3, 4
+    assert c.tolist() == [0, 1, 0, 0, 0, 0, 1, 1]  # -2.0 in (-pi, -pi/2]... bin 1; 2.0 and pi - 0.01: bins 6, 7
+    assert beyond_counts(own, torch.ones(1, 5, dtype=torch.bool), None).sum() == 0
+
+
+def test_tiny_relay_with_teacher_and_beyond_head_trains_and_resumes(tmp_path):
+    """Calibration row (a)'s recipe: the angle byte, learned bytes 1-2, the KL toward the network hearing everyone
+    and the beyond-range head. The head lives in the checkpoint (a resumed run is the whole run), not in the
+    export."""
+    cfg = TrainConfig(iters=4, batch=8, dagger=0, n_max=4, probe_every=0, radio="disc:0.6-1.4", rounds=2, width=3,
+                      relay=True, angle_byte=True, teacher_kl=1.0, beyond_loss=0.5, ckpt_every=2, **TINY)
+    a = train(cfg, tmp_path / "a", show_progress=False)
+    train(cfg, tmp_path / "b", show_progress=False, minutes=0.0)  # stops after one step, checkpointed
+    assert "head" in torch.load(tmp_path / "b" / "ckpt.pt", weights_only=False)
+    b = train(cfg, tmp_path / "b", show_progress=False)
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(x, y), k
+    m = load_model(tmp_path / "b")
+    assert m.relay and m.width == 3 and m.manifest["network"]["angle_byte"]
+    assert not any("head" in k for k in torch.jit.load(str(tmp_path / "b" / "mu.pt")).state_dict())

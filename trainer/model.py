@@ -375,7 +375,8 @@ class TeamNet(nn.Module):
         return self.nu(torch.cat([rho, s], -1))
 
     @torch.jit.ignore  # the team at once, for training; the export scripts psi and mu
-    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux: bool = False, rounds=(), stale=None):
+    def forward(self, own, intr, intr_mask, agent_mask, heard=None, aux: bool = False, rounds=(), stale=None,
+                relay_state: bool = False):
         """own (B, N, 2), intr (B, N, M, 2), intr_mask (B, N, M), agent_mask (B, N), and heard (B, N, N)
         bool [receiver, sender]: the messages the links delivered (the diagonal, the own message, True;
         None: every present teammate's) -> logits (B, N, 3). aux: also each sender's decoded-bearing
@@ -384,9 +385,11 @@ class TeamNet(nn.Module):
         (None: every present teammate's), as one hop per step would on a state that stood still.
         stale = (own, intr, intr_mask) of the A + 1 latest states, now first ((B, A+1, N, 2), (B, A+1, N, M, 2),
         (B, A+1, N, M)), and age (B, N, N) long: each receiver reads each sender's message of `age` steps ago,
-        -1 for none (latency; sim.link.Inbox)."""
+        -1 for none (latency; sim.link.Inbox). relay_state (with aux): also a relay's r, what its psi made of the
+        last round's messages (B, N, F) (zeros for other networks), for training-only heads."""
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
+        r = rho.new_zeros(B, N, self.feat)
         if not hasattr(self, "tau"):  # relay_items: psi's fixed bytes, exchanged round by round
             msg = farthest(own, own.new_zeros(B, N, 1, 3), agent_mask.new_zeros(B, N, 1)) / 255.0
             for mask in rounds:
@@ -426,6 +429,8 @@ class TeamNet(nn.Module):
             elif self.width:  # each receiver over the messages it reads, of their own ages
                 s = (self.sigma(team) * recv.unsqueeze(-1).to(rho.dtype)).sum(2)
             logits = self.nu(torch.cat([rho, s], -1))
+        if aux and relay_state:
+            return logits, err, r
         return (logits, err) if aux else logits
 
     @torch.jit.ignore

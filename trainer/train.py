@@ -17,7 +17,7 @@ import json
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +80,12 @@ class TrainConfig(Config):
                           "delay counts in ticks.")
     max_age: int = like(declared(Ticks, "max_age"), 10, "With --latency-ms: the oldest message an agent reads, "
                         "in steps.")
+    teacher_kl: float = option(0.0, "Weight of a KL term toward a detached teacher: the same network with every "
+                               "teammate in range (no radio, the same comm-dropout and rounds), on the employed "
+                               "defenders.", min=0.0)
+    beyond_loss: float = option(0.0, "relay: weight of a training-only head on psi's relay features r that predicts "
+                                "how many teammates beyond the agent's radio range lie in each of BEYOND_BINS "
+                                "angular bins on each side (Poisson loss).", min=0.0)
     init: str = option("", "Start from this model folder's weights (fine-tuning; the network settings must "
                        "match). DAgger's first round is then at step 0, from the model's own games.")
 
@@ -92,6 +98,10 @@ def check(cfg: TrainConfig) -> None:
     problems = cfg.problems()
     if cfg.bearing_loss > 0 and cfg.arch != "scan":
         problems.append(f"--bearing-loss needs --arch scan (use --bearing-loss 0), got {cfg.bearing_loss}")
+    if cfg.beyond_loss and not (cfg.relay and not cfg.relay_items):
+        problems.append("--beyond-loss needs --relay with a learned psi (not --relay-items)")
+    if cfg.teacher_kl and cfg.latency_ms:
+        problems.append("--teacher-kl does not train with --latency-ms")
     if cfg.relay and cfg.width == 0:
         problems.append("--relay needs a message to relay: --width >= 1")
     if cfg.radio:
@@ -238,6 +248,20 @@ def start_from(net: TeamNet, cfg: TrainConfig) -> None:
     net.load_state_dict(src.state_dict())
 
 
+BEYOND_BINS = 4  # per side: the arc (0, pi] counter-clockwise, and clockwise, in quarters
+
+
+def beyond_counts(own: torch.Tensor, agent_mask: torch.Tensor, heard: torch.Tensor | None) -> torch.Tensor:
+    """The beyond-range head's target: own (B, N, 2), agent_mask (B, N), heard (B, N, N) [receiver, sender] or
+    None (every teammate heard) -> (B, N, 2 * BEYOND_BINS) counts of present teammates not heard, by angular
+    offset from the agent, clockwise bins first."""
+    phi = torch.atan2(own[..., 1], own[..., 0])
+    off = torch.remainder(phi.unsqueeze(1) - phi.unsqueeze(2) + torch.pi, 2 * torch.pi)  # (B, i, j) in [0, 2 pi)
+    bins = (off / (2 * torch.pi) * 2 * BEYOND_BINS).long().clamp(0, 2 * BEYOND_BINS - 1)
+    far = agent_mask.unsqueeze(1) & (torch.zeros_like(bins, dtype=torch.bool) if heard is None else ~heard)
+    return F.one_hot(bins, 2 * BEYOND_BINS).mul(far.unsqueeze(-1)).sum(2).float()
+
+
 STUCK_AT, STUCK_BEARING = 1000, 0.2  # a bearing error still above this after STUCK_AT steps: warn
 
 PROBE_SEED = 777  # probe games: neither the training seeds nor the evaluation seed
@@ -268,7 +292,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = TeamNet(cfg.model_config())
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    # Training-only: the beyond-range head reads r; it is no part of psi or mu, so it is not exported.
+    head = torch.nn.Linear(cfg.feat, 2 * BEYOND_BINS) if cfg.beyond_loss else None
+    opt = torch.optim.Adam(list(net.parameters()) + (list(head.parameters()) if head else []), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iters, eta_min=cfg.lr * 0.05)
     pool = Pool()
     start, elapsed, cpu = 0, 0.0, 0.0
@@ -288,6 +314,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
             raise ValueError(f"{ckpt} was made with a different configuration ({'; '.join(differ)}); "
                              "use a new --out or --no-resume")
         net.load_state_dict(st["net"])
+        if head is not None:
+            head.load_state_dict(st["head"])
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
         pool.load_state_dict(st["pool"])
@@ -312,7 +340,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                     "pool": pool.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                     "it": it, "elapsed": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
                     "cfg": asdict(cfg), "command": first_command,
-                    "ema": (ema_loss, ema_acc, ema_bear)}, ckpt.with_suffix(".tmp"))
+                    "ema": (ema_loss, ema_acc, ema_bear),
+                    **({"head": head.state_dict()} if head is not None else {})}, ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -330,7 +359,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                 log.write(json.dumps({"it": it, "dagger_round": dagger_at[it], "added": added,
                                       "pool": len(pool)}) + "\n")
             # A step mixes `groups` sizes: one size per step makes the gradient swing between sizes.
-            logit_parts, label_parts, bear = [], [], []
+            logit_parts, label_parts, bear, kl_parts, beyond_parts = [], [], [], [], []
             for group in range(cfg.groups):
                 if len(pool) and rng.random() < cfg.pool_frac:
                     states = pool.sample(rng, lambda n: group_size(cfg, n),
@@ -346,15 +375,32 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                     heard = None  # the ages carry comm-dropout's losses
                 else:
                     heard = delivered(cfg, it, group, states[0])
-                lg, err = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard, aux=True,
-                              rounds=relay_rounds(cfg, it, group, states[0]), stale=stale)
+                rounds = relay_rounds(cfg, it, group, states[0])
+                lg, err, r = net(b.own, b.intr, b.intr_mask, b.agent_mask, heard, aux=True, rounds=rounds,
+                                 stale=stale, relay_state=True)
                 bear.append(err[b.agent_mask])
+                if cfg.teacher_kl and b.employed.any():  # the same network hearing every teammate (comm-dropout kept)
+                    with torch.no_grad():
+                        drop = delivered(replace(cfg, radio=""), it, group, states[0])
+                        full = [delivered(replace(cfg, radio=""), it, group, states[0], RELAY, j)
+                                for j in range(len(rounds))]
+                        t = net(b.own, b.intr, b.intr_mask, b.agent_mask, drop, rounds=full)
+                    kl_parts.append(F.kl_div(F.log_softmax(lg[b.employed], -1), F.log_softmax(t[b.employed], -1),
+                                             log_target=True, reduction="sum"))
+                if head is not None:  # what lies beyond the radio, as the last round left it unheard
+                    target = beyond_counts(b.own, b.agent_mask, rounds[-1] if rounds else heard)
+                    beyond_parts.append(F.poisson_nll_loss(head(r)[b.agent_mask], target[b.agent_mask],
+                                                           log_input=True, reduction="mean"))
                 logit_parts.append(lg[b.employed])
                 label_parts.append(b.label[b.employed])
             logits, labels = torch.cat(logit_parts), torch.cat(label_parts)
             if len(labels) == 0:
                 continue
             loss = F.cross_entropy(logits, labels)  # every employed defender weighs the same
+            if kl_parts:  # summed over the employed defenders, then divided by their count: weighed as the CE is
+                loss = loss + cfg.teacher_kl * sum(kl_parts) / len(labels)
+            if beyond_parts:
+                loss = loss + cfg.beyond_loss * sum(beyond_parts) / len(beyond_parts)
             if cfg.bearing_loss:  # teach the message to carry the sender's bearing, the scan's sort key
                 loss = loss + cfg.bearing_loss * torch.cat(bear).mean()
             opt.zero_grad(set_to_none=True)
