@@ -80,6 +80,7 @@ class Agent:
         self.cmds: list[tuple[int, int, np.ndarray]] = []
         self.out: set[int] = set()  # defenders consumed in this game (ctl "out"); a game start clears it
         self.in_game = True  # between a game's start and its end (no simulator at all: always)
+        self.starts_seen = 0  # ctl game starts so far: a robot's input timeout is armed anew in each game
         self._new_run()
 
     def _new_run(self) -> None:
@@ -167,6 +168,7 @@ class Agent:
             self._game_start(m.get("tick"), m.get("index"))
             self.want_msgs, self.start_ack = True, m.get("game")
             self.out, self.in_game = set(), True
+            self.starts_seen += 1
         elif kind == "out":
             ids = m.get("ids", ())
             if self.id in ids:

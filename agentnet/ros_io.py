@@ -16,14 +16,16 @@ Two sides, both here so that they agree on every conversion:
 - StandIn: `agentnet sim --io ros2`, the robots' side: each in-play robot's detections, then its pose, and
   each cmd read back as an action (sign of angular.z).
 rclpy is imported here only, inside the classes that need it, so that the rest of agentnet runs without it.
-Each process runs one rclpy context of its own, one node and a SingleThreadedExecutor on a daemon thread;
-callbacks only decode, take the caller's lock briefly and wake its main loop.
+Each process runs one rclpy context of its own, one node and a daemon thread that waits on its subscriptions
+(RosNode); callbacks only decode, take the caller's lock briefly and wake its main loop.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -88,7 +90,13 @@ def _topic_ok(name: str) -> bool:
                for part in body.split("/"))
 
 
-# Conversions (no rclpy: they take and fill message objects) --------------------------------------------------
+# Conversions: the three types' CDR bytes, packed and read here (no rclpy) ----------------------------------------
+# rclpy publishes bytes as they are and hands a raw subscription the bytes: building and reading message objects
+# took about 100 us per pose and detections pair on each side, the larger part of what ROS I/O costs per step.
+# Layouts (XCDR1, as Fast DDS writes them): a 4-byte encapsulation header (00 01: little-endian, 00 00: big), then
+# std_msgs/Header (int32 sec, uint32 nanosec, string frame_id: uint32 length with the NUL, bytes, NUL), then the
+# body, each field aligned to its size counted from after the encapsulation header. Pose: 7 float64 (position
+# x, y, z, orientation x, y, z, w); PoseArray: uint32 count, then the poses; Twist: 6 float64 (linear, angular).
 
 class BadInput(ValueError):
     """A ROS message that is dropped; `reason` is the drop counter it lands in."""
@@ -98,81 +106,121 @@ class BadInput(ValueError):
         self.reason = reason
 
 
-def stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
-
-
-def set_stamp(header, ns: int) -> None:
-    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), 10**9)
-
-
 def tick_of(ns: int) -> int:
     """The tick a stamp stands for: round(ns / DT_NS), in integers (a wall-clock stamp has more digits than a
     float holds)."""
     return (ns + DT_NS // 2) // DT_NS
 
 
-def pose_xy(msg, spec: RosSpec) -> np.ndarray:
-    """A PoseStamped -> the robot's (x, y) in game units, float32 as psi and mu take it."""
-    if msg.header.frame_id != spec.frame:
+def _pad(buf: bytearray, n: int) -> None:
+    buf += bytes(-(len(buf) - 4) % n)
+
+
+def _header(ns: int, frame: str) -> bytearray:
+    sec, nsec = divmod(int(ns), 10**9)
+    f = frame.encode() + b"\0"
+    return bytearray(b"\x00\x01\x00\x00" + struct.pack("<iII", sec, nsec, len(f)) + f)
+
+
+def pose_cdr(ns: int, frame: str, x: float, y: float) -> bytes:
+    """A PoseStamped at (x, y) metres."""
+    b = _header(ns, frame)
+    _pad(b, 8)
+    return bytes(b + struct.pack("<7d", x, y, 0.0, 0.0, 0.0, 0.0, 1.0))
+
+
+def poses_cdr(ns: int, frame: str, xy: np.ndarray) -> bytes:
+    """A PoseArray of the points xy (m, 2) metres."""
+    b = _header(ns, frame)
+    _pad(b, 4)
+    b += struct.pack("<I", len(xy))
+    if len(xy):
+        _pad(b, 8)
+        rows = np.zeros((len(xy), 7), "<f8")
+        rows[:, :2] = xy
+        rows[:, 6] = 1.0
+        b += rows.tobytes()
+    return bytes(b)
+
+
+def twist_cdr(ns: int, frame: str, vx: float, vy: float, wz: float) -> bytes:
+    """A TwistStamped: linear (vx, vy, 0) m/s, angular (0, 0, wz) rad/s."""
+    b = _header(ns, frame)
+    _pad(b, 8)
+    return bytes(b + struct.pack("<6d", vx, vy, 0.0, 0.0, 0.0, wz))
+
+
+def _read_header(b: bytes) -> tuple[str, int, str, int]:
+    """(byte order, stamp ns, frame_id, offset of the body) of a stamped message's CDR."""
+    if len(b) < 16 or b[0] != 0 or b[1] not in (0, 1):
+        raise BadInput("malformed")
+    e = "<" if b[1] == 1 else ">"
+    sec, nsec, n = struct.unpack_from(e + "iII", b, 4)
+    if not 1 <= n <= len(b) - 16 or b[15 + n] != 0 or nsec >= 10**9 or sec < 0:
+        raise BadInput("malformed")
+    try:
+        frame = b[16:15 + n].decode()
+    except UnicodeDecodeError:
+        raise BadInput("malformed") from None
+    return e, sec * 10**9 + nsec, frame, 16 + n
+
+
+def _at(off: int, n: int) -> int:
+    return off + (-(off - 4) % n)
+
+
+def _doubles(b: bytes, e: str, off: int, k: int) -> np.ndarray:
+    off = _at(off, 8)
+    if off + 8 * k > len(b):
+        raise BadInput("malformed")
+    return np.frombuffer(b, e + "f8", k, off)
+
+
+def read_pose(b: bytes, spec: RosSpec) -> tuple[int, np.ndarray]:
+    """A PoseStamped's CDR -> (stamp ns, the robot's (x, y) in game units, float32 as psi and mu take it)."""
+    e, ns, frame, off = _read_header(b)
+    if frame != spec.frame:
         raise BadInput("wrong_frame")
-    p = msg.pose.position
-    xy = np.array([p.x, p.y], np.float64) / spec.unit_m
+    xy = _doubles(b, e, off, 7)[:2] / spec.unit_m  # the whole pose must be there
     if not np.isfinite(xy).all():
         raise BadInput("not_finite")
-    return xy.astype(np.float32)
+    return ns, xy.astype(np.float32)
 
 
-def detections_xy(msg, spec: RosSpec) -> np.ndarray:
-    """A PoseArray -> (m, 2) intruder positions in game units, float32."""
-    if msg.header.frame_id != spec.frame:
+def read_poses(b: bytes, spec: RosSpec) -> tuple[int, np.ndarray]:
+    """A PoseArray's CDR -> (stamp ns, (m, 2) intruder positions in game units, float32)."""
+    e, ns, frame, off = _read_header(b)
+    if frame != spec.frame:
         raise BadInput("wrong_frame")
-    if len(msg.poses) > wire.MAX_INTRUDERS:
+    off = _at(off, 4)
+    if off + 4 > len(b):
+        raise BadInput("malformed")
+    (m,) = struct.unpack_from(e + "I", b, off)
+    if m > wire.MAX_INTRUDERS:
         raise BadInput("too_many_detections")
-    xy = np.array([(q.position.x, q.position.y) for q in msg.poses], np.float64).reshape(-1, 2) / spec.unit_m
+    xy = _doubles(b, e, off + 4, 7 * m).reshape(m, 7)[:, :2] / spec.unit_m if m else np.zeros((0, 2))
     if not np.isfinite(xy).all():
         raise BadInput("not_finite")
-    return xy.astype(np.float32)
+    return ns, xy.astype(np.float32)
 
 
-def fill_cmd(msg, spec: RosSpec, ns: int, action: int, own) -> None:
-    """A TwistStamped for `action` (-1, 0, +1) of the robot at `own` (game units), stamped `ns`: angular.z in
-    rad/s about the centre, and the same motion as a velocity along the perimeter for a holonomic base."""
-    set_stamp(msg.header, ns)
-    msg.header.frame_id = spec.frame
-    phi = math.atan2(float(own[1]), float(own[0]))
-    msg.twist.angular.z = float(action)
-    msg.twist.linear.x = action * spec.unit_m * -math.sin(phi)
-    msg.twist.linear.y = action * spec.unit_m * math.cos(phi)
-
-
-def action_of(msg, spec: RosSpec) -> int:
-    """A TwistStamped -> the action it carries, sign(angular.z)."""
-    if msg.header.frame_id != spec.frame:
+def read_twist(b: bytes, spec: RosSpec) -> tuple[int, int]:
+    """A TwistStamped's CDR -> (stamp ns, the action it carries: sign(angular.z))."""
+    e, ns, frame, off = _read_header(b)
+    if frame != spec.frame:
         raise BadInput("wrong_frame")
-    z = msg.twist.angular.z
+    z = float(_doubles(b, e, off, 6)[5])
     if not math.isfinite(z):
         raise BadInput("not_finite")
-    return (z > 0) - (z < 0)
+    return ns, (z > 0) - (z < 0)
 
 
-def fill_pose(msg, spec: RosSpec, ns: int, xy) -> None:
-    set_stamp(msg.header, ns)
-    msg.header.frame_id = spec.frame
-    msg.pose.position.x, msg.pose.position.y = float(xy[0]) * spec.unit_m, float(xy[1]) * spec.unit_m
-    msg.pose.orientation.w = 1.0
-
-
-def fill_detections(msg, spec: RosSpec, ns: int, xy, pose_type) -> None:
-    set_stamp(msg.header, ns)
-    msg.header.frame_id = spec.frame
-    poses = []
-    for x, y in np.asarray(xy, np.float64).reshape(-1, 2):
-        q = pose_type()
-        q.position.x, q.position.y = float(x) * spec.unit_m, float(y) * spec.unit_m
-        q.orientation.w = 1.0
-        poses.append(q)
-    msg.poses = poses
+def cmd_cdr(spec: RosSpec, ns: int, action: int, own) -> bytes:
+    """The cmd for `action` (-1, 0, +1) of the robot at `own` (game units), stamped `ns`: angular.z in rad/s about
+    the centre, and the same motion as a velocity along the perimeter for a holonomic base."""
+    phi = math.atan2(float(own[1]), float(own[0]))
+    v = action * spec.unit_m
+    return twist_cdr(ns, spec.frame, v * -math.sin(phi), v * math.cos(phi), float(action))
 
 
 # One rclpy context, node and executor thread per process -----------------------------------------------------
@@ -188,13 +236,18 @@ def qos(kind: str = "reliable"):
 
 
 class RosNode:
-    """rclpy in this process: its own context (no signal handlers: the process keeps its own), one node, a
-    SingleThreadedExecutor spinning on a daemon thread. `close` ends all of it."""
+    """rclpy in this process: its own context (no signal handlers: the process keeps its own), one node, and a
+    daemon thread that waits on the node's subscriptions and runs their callbacks. Create the subscriptions, then
+    `start`; `close` ends all of it.
+
+    The thread is a lean wait loop, not rclpy's SingleThreadedExecutor: the executor rebuilds its wait set and
+    wraps every callback in a task, which cost about 300 us of CPU per message received on the 2-core VM, against
+    75 us for this loop (2026-12-22, 3,000 raw PoseStamped at 2 kHz: the executor also fell behind and its
+    KEEP_LAST queue lost 1 %). It uses rclpy's own wait set, as the executor does."""
 
     def __init__(self, name: str, on_death: Callable[[str, BaseException], None] | None = None):
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         self.rclpy = rclpy
@@ -202,31 +255,53 @@ class RosNode:
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, context=self.context, start_parameter_services=False,
                                       enable_rosout=False, use_global_arguments=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.guard = self.node.create_guard_condition(lambda: None)  # wakes the wait loop to end it
         self.on_death = on_death
+        self.closing = False
+        self.thread: threading.Thread | None = None
+
+    def start(self) -> None:
         self.thread = threading.Thread(target=self._spin, daemon=True, name="ros")
         self.thread.start()
 
     def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except BaseException as e:  # a callback that raised: the caller decides (a container exits)
-            from rclpy.executors import ExternalShutdownException
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-            if isinstance(e, ExternalShutdownException) or not self.context.ok():
+        subs = list(self.node.subscriptions)
+        try:
+            with contextlib.ExitStack() as held:  # the handles stay valid while the loop uses them
+                held.enter_context(self.context.handle)
+                for s in subs:
+                    held.enter_context(s.handle)
+                held.enter_context(self.guard.handle)
+                ws = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, self.context.handle)
+                while not self.closing:
+                    ws.clear_entities()
+                    for s in subs:
+                        ws.add_subscription(s.handle)
+                    ws.add_guard_condition(self.guard.handle)
+                    ws.wait(-1)
+                    ready = ws.get_ready_entities("subscription")
+                    for s in subs:
+                        if not self.closing and s.handle.pointer in ready:
+                            while (m := s.handle.take_message(s.msg_type, s.raw)) is not None:
+                                s.callback(m[0])
+        except BaseException as e:  # a callback that raised: the caller decides (a container exits)
+            if self.closing:
                 return
             if self.on_death is not None:
                 self.on_death("ros", e)
             else:
-                log.exception("ROS 2 executor died")
+                log.exception("ROS 2 thread died")
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
+        self.closing = True
+        self.guard.trigger()
+        if self.thread is not None:
+            self.thread.join(2.0)
         self.node.destroy_node()
         if self.context.ok():
             self.rclpy.shutdown(context=self.context)
-        self.thread.join(2.0)
 
 
 # The agent's side -------------------------------------------------------------------------------------------
@@ -239,6 +314,7 @@ class Robot:
         self.run = object()  # the agent's run this state belongs to (a new run starts stamps again)
         self.reset()
         self.last_arrival: float | None = None  # when the last good pose came (monotonic)
+        self.armed = -1  # the agent's game (starts_seen) of that pose: the timeout runs only in that game
         self.holding = False  # in an outage: a hold went out, and no pose has come since
 
     def reset(self) -> None:
@@ -247,7 +323,6 @@ class Robot:
         self.pose: tuple[int, np.ndarray, float] | None = None  # (stamp, xy, give up waiting at) to join
         self.dets: dict[int, np.ndarray] = {}  # stamp -> intruders
         self.stamps: dict[int, int] = {}  # tick -> stamp of the pose it was built from (for the cmd)
-        self.last_pose_xy: np.ndarray | None = None
 
     def fresh(self) -> None:
         if self.agent.run_id != self.run:
@@ -256,14 +331,13 @@ class Robot:
 
 class AgentRos:
     """The ROS side of a container: `lock` is the container's, `wake()` is called under it when there is work.
-    `cmds` collects (agent id, TwistStamped) to publish, taken by the container's main loop."""
+    `cmds` collects (agent id, TwistStamped CDR bytes) to publish, taken by the container's main loop."""
 
     def __init__(self, agents: list, spec: RosSpec, lock: threading.Lock, wake: Callable[[], None],
                  on_death: Callable[[str, BaseException], None] | None = None):
         from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
 
         self.spec, self.lock, self.wake = spec.validate(), lock, wake
-        self.Twist = TwistStamped
         self.robots = {a.id: Robot(a) for a in agents}
         self.timeout_s = spec.input_timeout_ms / 1000.0
         ids = "_".join(str(a.id) for a in agents[:4]) + ("_more" if len(agents) > 4 else "")  # a node name: no "-"
@@ -273,28 +347,25 @@ class AgentRos:
         for a in agents:
             pose, dets, cmd = spec.topics(a.id)
             self.pubs[a.id] = node.create_publisher(TwistStamped, cmd, qos())
-            self.subs.append(node.create_subscription(PoseArray, dets, lambda m, i=a.id: self._on_dets(i, m), sub_qos))
+            self.subs.append(node.create_subscription(PoseArray, dets, lambda m, i=a.id: self._on_dets(i, m), sub_qos,
+                                                      raw=True))
             self.subs.append(node.create_subscription(PoseStamped, pose, lambda m, i=a.id: self._on_pose(i, m),
-                                                      sub_qos))
-        self.cmds: list[tuple[int, object]] = []
+                                                      sub_qos, raw=True))
+        self.cmds: list[tuple[int, bytes]] = []
+        self.ros.start()
         log.info("ROS 2 I/O for agents %s: %s (frame %s, %g m per unit, QoS %s)",
                  sorted(self.robots), ", ".join(spec.topics(min(self.robots))), spec.frame, spec.unit_m, spec.qos)
 
-    def matched(self) -> bool:
-        """Every robot's pose and detections have a publisher and its cmd a subscriber."""
-        return (all(s.get_publisher_count() for s in self.subs)
-                and all(p.get_subscription_count() for p in self.pubs.values()))
-
     # Callbacks (executor thread) -------------------------------------------------------------------------------
 
-    def _on_pose(self, i: int, msg) -> None:
-        ns = stamp_ns(msg.header)
+    def _on_pose(self, i: int, data: bytes) -> None:
         now = time.monotonic()
         with self.lock:
             r = self.robots[i]
             r.fresh()
+            ns = None
             try:
-                xy = pose_xy(msg, self.spec)
+                ns, xy = read_pose(data, self.spec)
                 if ns <= r.last_ns or (r.pose is not None and ns <= r.pose[0]):
                     raise BadInput("past_stamp")
             except BadInput as e:
@@ -303,20 +374,20 @@ class AgentRos:
             if r.pose is not None:
                 r.agent.drop("overtaken", f"pose stamped {r.pose[0]} (no detections for it yet)")
             r.pose = (ns, xy, now + r.agent.proto.comm_deadline_s)
-            r.last_arrival = now
+            r.last_arrival, r.armed = now, r.agent.starts_seen
             if r.holding:
                 r.holding = False
                 log.info("agent %d: poses again (stamp %d)", i, ns)
             self._join(r, now)
             self.wake()
 
-    def _on_dets(self, i: int, msg) -> None:
-        ns = stamp_ns(msg.header)
+    def _on_dets(self, i: int, data: bytes) -> None:
         with self.lock:
             r = self.robots[i]
             r.fresh()
+            ns = None
             try:
-                xy = detections_xy(msg, self.spec)
+                ns, xy = read_poses(data, self.spec)
                 if ns <= r.last_ns:
                     raise BadInput("past_stamp")
             except BadInput as e:
@@ -357,7 +428,6 @@ class AgentRos:
         o = wire.Obs(tick, a.game_of(tick), a.id not in out, roster, 0, xy.tobytes(), intr.tobytes())
         if a.observe_ros(o):
             r.stamps[tick] = ns
-            r.last_pose_xy = xy
             for t in [t for t in r.stamps if t < tick - 64]:
                 del r.stamps[t]
 
@@ -372,8 +442,8 @@ class AgentRos:
 
     def _timing(self, r: Robot) -> bool:
         a = r.agent
-        return (r.last_arrival is not None and not r.holding and a.in_game and a.id not in a.out_ids()
-                and r.pose is None and a.obs is None and a.next_obs is None)
+        return (r.last_arrival is not None and r.armed == a.starts_seen and not r.holding and a.in_game
+                and a.id not in a.out_ids() and r.pose is None and a.obs is None and a.next_obs is None)
 
     def timers(self, now: float) -> None:
         """Joins whose wait is over; robots that stopped publishing get a hold."""
@@ -389,12 +459,7 @@ class AgentRos:
                 # Stamped with the robot's time now, as well as the agent knows it: the last pose's stamp plus
                 # the time since it came.
                 ns = r.last_ns + round((now - r.last_arrival) * 1e9)
-                self.cmds.append((a.id, self._cmd(ns, 0, np.array([1.0, 0.0]))))
-
-    def _cmd(self, ns: int, action: int, own):
-        m = self.Twist()
-        fill_cmd(m, self.spec, ns, action, own)
-        return m
+                self.cmds.append((a.id, cmd_cdr(self.spec, ns, 0, (1.0, 0.0))))
 
     def acted(self, i: int, tick: int, action: int, own) -> None:
         """Agent i's action for `tick` (under the lock): its cmd, stamped with the pose it answers."""
@@ -403,7 +468,7 @@ class AgentRos:
         if ns is None:  # never: the tick came from a pose
             r.agent.drop("no_stamp", f"action of tick {tick}")
             return
-        self.cmds.append((i, self._cmd(ns, action, own)))
+        self.cmds.append((i, cmd_cdr(self.spec, ns, action, own)))
 
     def publish(self, cmds: list) -> None:
         """Outside the lock (the container's main thread)."""
@@ -423,10 +488,9 @@ class StandIn:
 
     def __init__(self, spec: RosSpec, n: int, on_cmd: Callable[[int, int, int], None],
                  on_bad: Callable[[int, str], None]):
-        from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TwistStamped
+        from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
 
         self.spec, self.on_cmd, self.on_bad = spec.validate(), on_cmd, on_bad
-        self.PoseStamped, self.PoseArray, self.Pose = PoseStamped, PoseArray, Pose
         self.ros = RosNode("agentnet_sim")
         node, q = self.ros.node, qos()
         self.pose_pubs, self.det_pubs, self.cmd_subs = [], [], []
@@ -434,17 +498,19 @@ class StandIn:
             pose, dets, cmd = spec.topics(i)
             self.pose_pubs.append(node.create_publisher(PoseStamped, pose, q))
             self.det_pubs.append(node.create_publisher(PoseArray, dets, q))
-            self.cmd_subs.append(node.create_subscription(TwistStamped, cmd, lambda m, i=i: self._on_cmd(i, m), q))
+            self.cmd_subs.append(node.create_subscription(TwistStamped, cmd, lambda m, i=i: self._on_cmd(i, m), q,
+                                                         raw=True))
+        self.ros.start()
         log.info("standing in for robots 0..%d on ROS 2: %s, ... (frame %s, %g m per unit)", n - 1,
                  ", ".join(spec.topics(0)), spec.frame, spec.unit_m)
 
-    def _on_cmd(self, i: int, msg) -> None:
+    def _on_cmd(self, i: int, data: bytes) -> None:
         try:
-            action = action_of(msg, self.spec)
+            ns, action = read_twist(data, self.spec)
         except BadInput as e:
             self.on_bad(i, e.reason)
             return
-        self.on_cmd(i, tick_of(stamp_ns(msg.header)), action)
+        self.on_cmd(i, tick_of(ns), action)
 
     def matched(self, ids) -> bool:
         """Robot i's topics are matched both ways: its agent's subscriptions and cmd publisher are discovered."""
@@ -453,13 +519,9 @@ class StandIn:
 
     def publish(self, i: int, tick: int, own, intr) -> None:
         """Robot i at `tick`: its detections first, then its pose (the agent joins them by stamp)."""
-        ns = tick * DT_NS
-        d = self.PoseArray()
-        fill_detections(d, self.spec, ns, intr, self.Pose)
-        self.det_pubs[i].publish(d)
-        p = self.PoseStamped()
-        fill_pose(p, self.spec, ns, own)
-        self.pose_pubs[i].publish(p)
+        ns, u = tick * DT_NS, self.spec.unit_m
+        self.det_pubs[i].publish(poses_cdr(ns, self.spec.frame, np.asarray(intr, np.float64).reshape(-1, 2) * u))
+        self.pose_pubs[i].publish(pose_cdr(ns, self.spec.frame, float(own[0]) * u, float(own[1]) * u))
 
     def close(self) -> None:
         self.ros.close()

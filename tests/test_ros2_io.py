@@ -184,6 +184,27 @@ def test_lockstep_on_ros2_plays_trainer_evals_games_with_drop(tiny_model, team, 
     assert all(rep["agents"][str(i)]["acted"] > 0 for i in range(n))
 
 
+def test_a_recorded_ros2_run_keeps_every_agents_records(tiny_model, team, tmp_path, ros_env):
+    """--record with --io ros2: the actions come from cmd, and each agent's record still reaches the bag on
+    act/<id> (one per action and one per report), with the games as played."""
+    sc = tmp_path / "s.toml"
+    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 2\ngames = 1\nseed = 1\n')
+    out, bag = tmp_path / "rep.json", tmp_path / "bag"
+    r = subprocess.run(CLI + ["launch", str(sc), "--io", "ros2", "--record", str(bag), "--json", str(out)],
+                       env=ros_env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(out.read_text())
+    from agentnet.replay import read_bag
+
+    b = read_bag(bag)
+    assert [g["captures"] for g in b["games"]] == [g["policy"] for g in rep["results"][0]["per_game"]]
+    for i in (0, 1):
+        acted = rep["agents"][str(i)]["acted"]
+        assert acted > 0 and len(b["agents"][i]["records"]) == acted + 1  # its actions' and its report's
+    assert rep["missing_acts"] == {} and rep["malformed"] == 0 and "unexpected_act" not in rep["drops"]
+    assert rep["bag"]["error"] is None
+
+
 # 2. An outside robot drives an agent ------------------------------------------------------------------------------
 
 def test_an_outside_robot_drives_an_agent(tiny_model, team, tmp_path, ros_env):
@@ -271,6 +292,68 @@ def test_bad_input_is_dropped_and_counted_and_a_silent_robot_gets_a_hold(tiny_mo
     assert summary_drops(text) == {"not_finite": 2, "wrong_frame": 2, "too_many_detections": 1, "past_stamp": 2,
                      "input_timeout": 2}
     assert text.count("holding (a zero command)") == 2 and "poses again" in text  # logged once per outage
+
+
+# The messages' bytes --------------------------------------------------------------------------------------------
+
+def test_cdr_is_what_rclpy_writes_and_reads():
+    """ros_io packs and reads the three types' CDR itself: rclpy reads what it packs, and it reads what rclpy
+    packs (the padding bytes rclpy leaves are not zeroed, so the bytes are compared through both readers)."""
+    from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TwistStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from agentnet.ros_io import RosSpec, pose_cdr, poses_cdr, read_pose, read_poses, read_twist, twist_cdr
+
+    rng = np.random.default_rng(0)
+    for frame in ("world", "w", "map_frame1"):
+        spec = RosSpec(frame=frame)
+        for k in (0, 1, 5):
+            xy = rng.normal(size=(k, 2))
+            mine = deserialize_message(poses_cdr(1_766_400_000_123_456_789, frame, xy), PoseArray)
+            assert (mine.header.stamp.sec, mine.header.stamp.nanosec, mine.header.frame_id) == (1_766_400_000,
+                                                                                                 123_456_789, frame)
+            assert [(q.position.x, q.position.y) for q in mine.poses] == [tuple(v) for v in xy]
+            m = PoseArray()
+            m.header.frame_id, m.header.stamp.sec, m.header.stamp.nanosec = frame, 3, 7
+            for x, y in xy:
+                q = Pose()
+                q.position.x, q.position.y = x, y
+                m.poses.append(q)
+            ns, got = read_poses(serialize_message(m), spec)
+            assert ns == 3 * 10**9 + 7 and np.array_equal(got, xy.astype(np.float32))
+        p = deserialize_message(pose_cdr(5, frame, 1.5, -2.0), PoseStamped)
+        assert (p.pose.position.x, p.pose.position.y, p.pose.orientation.w, p.header.frame_id) == (1.5, -2.0, 1.0,
+                                                                                                     frame)
+        m = PoseStamped()
+        m.header.frame_id, m.header.stamp.nanosec, m.pose.position.x, m.pose.position.y = frame, 5, 1.5, -2.0
+        assert read_pose(serialize_message(m), spec)[0] == 5
+        assert read_pose(serialize_message(m), spec)[1].tolist() == [1.5, -2.0]
+        t = deserialize_message(twist_cdr(9, frame, 0.25, -0.5, -1.0), TwistStamped)
+        assert (t.twist.linear.x, t.twist.linear.y, t.twist.angular.z) == (0.25, -0.5, -1.0)
+        m = TwistStamped()
+        m.header.frame_id, m.header.stamp.nanosec, m.twist.angular.z = frame, 9, 0.3
+        assert read_twist(serialize_message(m), spec) == (9, 1)
+
+
+def test_garbage_bytes_are_malformed_never_a_crash():
+    from agentnet.ros_io import BadInput, RosSpec, pose_cdr, poses_cdr, read_pose, read_poses, read_twist, twist_cdr
+
+    spec, rng = RosSpec(), np.random.default_rng(1)
+    good = [(read_pose, pose_cdr(1, "world", 1.0, 0.0)), (read_poses, poses_cdr(1, "world", np.ones((3, 2)))),
+            (read_twist, twist_cdr(1, "world", 0.0, 1.0, 1.0))]
+    for read, b in good:
+        read(b, spec)
+        for cut in range(len(b)):  # every truncation
+            with pytest.raises(BadInput, match="malformed"):
+                read(b[:cut], spec)
+        for _ in range(300):  # random bytes in place of some
+            bad = bytearray(b)
+            for j in rng.integers(0, len(b), 3):
+                bad[j] = rng.integers(0, 256)
+            try:
+                read(bytes(bad), spec)
+            except BadInput as e:
+                assert e.reason in ("malformed", "wrong_frame", "not_finite", "too_many_detections")
 
 
 # Command-line values ---------------------------------------------------------------------------------------------
