@@ -176,15 +176,22 @@ def _doubles(b: bytes, e: str, off: int, k: int) -> np.ndarray:
     return np.frombuffer(b, e + "f8", k, off)
 
 
+def _game_units(xy_m: np.ndarray, spec: RosSpec) -> np.ndarray:
+    """Metres -> game units, float32 as psi and mu take it; not finite there (NaN, inf, or past float32's range):
+    BadInput."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        xy = (xy_m / spec.unit_m).astype(np.float32)
+    if not np.isfinite(xy).all():
+        raise BadInput("not_finite")
+    return xy
+
+
 def read_pose(b: bytes, spec: RosSpec) -> tuple[int, np.ndarray]:
     """A PoseStamped's CDR -> (stamp ns, the robot's (x, y) in game units, float32 as psi and mu take it)."""
     e, ns, frame, off = _read_header(b)
     if frame != spec.frame:
         raise BadInput("wrong_frame")
-    xy = _doubles(b, e, off, 7)[:2] / spec.unit_m  # the whole pose must be there
-    if not np.isfinite(xy).all():
-        raise BadInput("not_finite")
-    return ns, xy.astype(np.float32)
+    return ns, _game_units(_doubles(b, e, off, 7)[:2], spec)  # the whole pose must be there
 
 
 def read_poses(b: bytes, spec: RosSpec) -> tuple[int, np.ndarray]:
@@ -198,10 +205,7 @@ def read_poses(b: bytes, spec: RosSpec) -> tuple[int, np.ndarray]:
     (m,) = struct.unpack_from(e + "I", b, off)
     if m > wire.MAX_INTRUDERS:
         raise BadInput("too_many_detections")
-    xy = _doubles(b, e, off + 4, 7 * m).reshape(m, 7)[:, :2] / spec.unit_m if m else np.zeros((0, 2))
-    if not np.isfinite(xy).all():
-        raise BadInput("not_finite")
-    return ns, xy.astype(np.float32)
+    return ns, _game_units(_doubles(b, e, off + 4, 7 * m).reshape(m, 7)[:, :2] if m else np.zeros((0, 2)), spec)
 
 
 def read_twist(b: bytes, spec: RosSpec) -> tuple[int, int]:

@@ -43,8 +43,11 @@ rclpy.init()
 node = rclpy.create_node("test_robot")
 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                  durability=DurabilityPolicy.VOLATILE)
-pose_pub = node.create_publisher(PoseStamped, pre + "/pose", qos)
-det_pub = node.create_publisher(PoseArray, pre + "/detections", qos)
+sensor = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT,
+                    durability=DurabilityPolicy.VOLATILE)  # what many drivers publish with (sensor data)
+out_qos = sensor if plan.get("qos") == "best-effort" else qos
+pose_pub = node.create_publisher(PoseStamped, pre + "/pose", out_qos)
+det_pub = node.create_publisher(PoseArray, pre + "/detections", out_qos)
 got = []
 sub = node.create_subscription(TwistStamped, pre + "/cmd", lambda m: got.append(m), qos)
 end = time.monotonic() + 60
@@ -52,6 +55,9 @@ while not (pose_pub.get_subscription_count() and det_pub.get_subscription_count(
     rclpy.spin_once(node, timeout_sec=0.05)
     if time.monotonic() > end:
         sys.exit("no agent on the topics")
+end = time.monotonic() + plan.get("settle", 0.0)  # best effort: the reader may not have matched the writer yet
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.01)
 
 def stamp(h, ns, frame):
     h.stamp.sec, h.stamp.nanosec = divmod(ns, 10**9)
@@ -241,6 +247,26 @@ def test_an_outside_robot_drives_an_agent(tiny_model, team, tmp_path, ros_env):
     assert set(actions) == {-1, 0}  # the robot moved, then held: the check is not of holds alone
     # Nothing was dropped (the exit summary), but for the hold once the robot had finished, if it came before the
     # agent was stopped.
+    assert set(summary_drops(text)) <= {"input_timeout"}
+
+
+def test_a_sensor_data_robot_with_ros_qos_best_effort(tiny_model, team, tmp_path, ros_env):
+    """A robot that publishes best-effort (sensor-data QoS) cannot match a reliable subscriber; with
+    --ros-qos best-effort the agent hears it, and answers every pose. A custom prefix and frame, too."""
+    events = []
+    for k in range(1, 11):
+        events += [{"do": "dets", "stamp": k * DT_NS, "xy": scripted_intruders(k), "frame": "odom"},
+                   {"do": "pose", "stamp": k * DT_NS, "frame": "odom", "answer": True}]
+    log_path = tmp_path / "agent.log"
+    p = start_agent(tiny_model, team, ros_env, log_path, "--ros-qos", "best-effort", "--ros-prefix", "/team_a/d{id}",
+                    "--frame", "odom")
+    try:
+        got = drive(tmp_path, ros_env, {"prefix": "/team_a/d0", "unit_m": 1.0, "dt": 0.01, "phi0": 1.5,
+                                        "events": events, "qos": "best-effort", "settle": 1.0})
+    finally:
+        text = stop(p, log_path)
+    assert [round(c["stamp"] / DT_NS) for c in got["cmds"]][:10] == list(range(1, 11))
+    assert all(c["frame"] == "odom" for c in got["cmds"])
     assert set(summary_drops(text)) <= {"input_timeout"}
 
 
