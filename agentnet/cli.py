@@ -104,7 +104,14 @@ def _ros(io: str, prefix: str, frame: str, unit_m: float, input_timeout_ms: floa
 
 
 def _live(ros2: bool, foxglove: int | None) -> dict:
-    """The simulator's live views (SimConfig fields)."""
+    """The simulator's live views (SimConfig fields). A view whose extra is not installed is a clear error
+    before anything starts (find_spec looks without importing: rclpy stays out of this process)."""
+    from importlib.util import find_spec
+
+    for on, module, flag_, extra in ((ros2, "rclpy", "--ros2", "ros2"), (foxglove is not None, "foxglove",
+                                                                          "--foxglove", "foxglove")):
+        if on and find_spec(module) is None:
+            _fail(f"{flag_} needs {module}, which is not installed: pip install 'agentnet[{extra}]'")
     return {"ros2": ros2, "foxglove": foxglove}
 
 

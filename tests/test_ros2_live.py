@@ -227,3 +227,19 @@ def test_without_rclpy_the_tap_says_how_to_install_it(tmp_path, monkeypatch):
     figures = tap.close()
     assert INSTALL in figures["error"] and figures["messages"] == 0 and tap.proc.returncode == 0
     assert time.monotonic() - t0 < 20
+
+
+@pytest.mark.parametrize("flag,module,extra", [(["--ros2"], "rclpy", "ros2"), (["--foxglove", "0"], "foxglove",
+                                                                                 "foxglove")])
+def test_a_live_view_without_its_extra_is_a_clear_error_before_anything_starts(flag, module, extra, monkeypatch):
+    import importlib.util
+
+    from typer.testing import CliRunner
+
+    from agentnet.cli import app
+
+    find = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == module else find(name, *a))
+    r = CliRunner().invoke(app, ["sim", "--n", "2", "--start-timeout", "1", *flag])
+    assert r.exit_code == 2
+    assert f"needs {module}, which is not installed: pip install 'agentnet[{extra}]'" in r.output
