@@ -225,7 +225,6 @@ SLOW_FIRST = (
     "test_secure.py::",  # one worker plays the module's launch (22) for every test of it
     "test_runtime_launch.py::test_kill_restart_and_join",  # 24
     "test_ros2_io.py::test_lockstep_on_ros2_plays_trainer_evals_games_with_drop",  # 18-25
-    "test_ros2_io.py::test_a_recorded_ros2_run_keeps_every_agents_records",  # 20
     "test_foxglove.py::test_a_subscriber_sees_every_step_of_a_launch",  # 12-16
     "test_ros2_live.py::test_a_live_launch_reaches_a_subscriber_as_its_bag_holds_it",  # 10-12
     "test_runtime_cli.py::test_demo_with_a_tiny_model",  # 20

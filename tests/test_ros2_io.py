@@ -161,14 +161,16 @@ def scripted_intruders(k: int) -> list[list[float]]:
 def test_lockstep_on_ros2_plays_trainer_evals_games_with_drop(tiny_model, team, tmp_path, ros_env):
     """`agentnet launch --io ros2`: the simulator stands in for the robots (sim --io ros2) and every agent takes its
     robot's topics; 30 % drop on the agents' links; a container of two and an agent alone. The same games as
-    trainer eval --drop 0.3, step for step, consumed defenders included (the out acknowledgement)."""
+    trainer eval --drop 0.3, step for step, consumed defenders included (the out acknowledgement). Recorded
+    (--record): the actions come from cmd, and each agent's record still reaches the bag on act/<id>, one per
+    action and one per game's report."""
     n, games, seed = 3, 2, 1  # the tiny model captures once in these games: a consumed defender's ctl out
     sc = tmp_path / "s.toml"
     sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = {n}\ngames = {games}\nseed = {seed}\n'
                   "processes = [[0, 1], [2]]\n")
-    out, traj = tmp_path / "rep.json", tmp_path / "traj.npz"
+    out, traj, bag = tmp_path / "rep.json", tmp_path / "traj.npz", tmp_path / "bag"
     r = subprocess.run(CLI + ["launch", str(sc), "--io", "ros2", "--unit-m", "2.5", "--drop", "0.3", "--json",
-                              str(out), "--traj", str(traj), "--logs", str(tmp_path / "logs")],
+                              str(out), "--traj", str(traj), "--logs", str(tmp_path / "logs"), "--record", str(bag)],
                        env=ros_env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     rep = json.loads(out.read_text())
@@ -188,26 +190,12 @@ def test_lockstep_on_ros2_plays_trainer_evals_games_with_drop(tiny_model, team, 
     assert abs(rep["link"]["measured_drop_rate"] - 0.3) < 4 * (0.21 / rep["link"]["offered"]) ** 0.5
     assert rep["agent_exit_codes"] == {str(i): 0 for i in range(n)}
     assert all(rep["agents"][str(i)]["acted"] > 0 for i in range(n))
-
-
-def test_a_recorded_ros2_run_keeps_every_agents_records(tiny_model, team, tmp_path, ros_env):
-    """--record with --io ros2: the actions come from cmd, and each agent's record still reaches the bag on
-    act/<id> (one per action and one per report), with the games as played."""
-    sc = tmp_path / "s.toml"
-    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 2\ngames = 1\nseed = 1\n')
-    out, bag = tmp_path / "rep.json", tmp_path / "bag"
-    r = subprocess.run(CLI + ["launch", str(sc), "--io", "ros2", "--record", str(bag), "--json", str(out)],
-                       env=ros_env, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    rep = json.loads(out.read_text())
     from agentnet.replay import read_bag
 
     b = read_bag(bag)
-    assert [g["captures"] for g in b["games"]] == [g["policy"] for g in rep["results"][0]["per_game"]]
-    for i in (0, 1):
-        acted = rep["agents"][str(i)]["acted"]
-        assert acted > 0 and len(b["agents"][i]["records"]) == acted + 1  # its actions' and its report's
-    assert rep["missing_acts"] == {} and rep["malformed"] == 0 and "unexpected_act" not in rep["drops"]
+    assert [g["captures"] for g in b["games"]] == [g["policy"] for g in per]
+    for i in range(n):
+        assert len(b["agents"][i]["records"]) == rep["agents"][str(i)]["acted"] + games  # actions' and reports
     assert rep["bag"]["error"] is None
 
 
