@@ -28,7 +28,7 @@ heldout() {  # run name, games: closed loop at n = 9, 15 and four disc ranges, t
   local R
   for R in 2.0 1.4 1.0 0.7; do
     [ -f "results/experiments/heldout_$1_$R.json" ] || nice -n 10 $T eval --model "$RUNS/$1" --sizes 9,15 \
-      --games "$2" --seed 2026 --radio "disc:$R" --json "results/experiments/heldout_$1_$R.json" > /dev/null
+      --games "$2" --jobs 2 --seed 2026 --radio "disc:$R" --json "results/experiments/heldout_$1_$R.json" > /dev/null
   done
   [ -f "results/experiments/fixable_$1_2026.json" ] || nice -n 10 .venv/bin/python scripts/fixable_labels.py \
     "$RUNS/$1" --sizes 9,15 --ranges 1.0,1.4 --states 20000 --seed 2026 --cache "$RUNS/fix" \
@@ -39,9 +39,8 @@ warm b-init width=3 relay=true angle_byte=true relay_items=true
 train b-items --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS/b-init" $MIX --iters 2000
 cp "$RUNS/b-items/manifest.json" results/experiments/run_b-items.json
 warm a-init width=3 relay=true angle_byte=true
-train a-kl --fov 360 --width 3 --relay --angle-byte --teacher-kl 1.0 --beyond-loss 0.2 --init "$RUNS/a-init" $MIX \
-  --iters 1200 &
 heldout b-items 200
-wait
+train a-kl --fov 360 --width 3 --relay --angle-byte --teacher-kl 1.0 --beyond-loss 0.2 --init "$RUNS/a-init" $MIX \
+  --iters 1200
 cp "$RUNS/a-kl/manifest.json" results/experiments/run_a-kl.json
 heldout a-kl "${A_GAMES:-100}"
