@@ -68,7 +68,9 @@ def test_kill_restart_and_join(tiny_model, team):
 
 def test_partition(tiny_model, team):
     faults = [{"kind": "partition", "groups": [[0, 1], [2, 3]], "step": 5}, {"kind": "heal", "step": 40}]
-    rep = launch(scenario(tiny_model, team, n=4, games=1, seed=1, max_steps=60, faults=faults))
+    # processes across the partition's groups: it cuts links inside a process as well as between processes
+    rep = launch(scenario(tiny_model, team, n=4, games=1, seed=1, max_steps=60, faults=faults,
+                          processes=[[0, 2], [1, 3]]))
     links = {int(i): {int(s): v for s, v in a["links"].items()} for i, a in rep["agents"].items()}
     for a, b in ((0, 1), (1, 0), (2, 3), (3, 2)):
         assert links[a][b][1] == 0  # same group: nothing lost
@@ -142,7 +144,7 @@ def test_malformed_inputs_are_counted_and_monitor_sees_traffic(tiny_model, team,
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
     sc = tmp_path / "long.toml"
-    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 3\ngames = 50\n')
+    sc.write_text(f'model = "{tiny_model}"\nteam = "{team}"\nn = 3\ngames = 50\nprocesses = [[0, 1], [2]]\n')
     p = subprocess.Popen([sys.executable, "-m", "agentnet.cli", "launch", str(sc), "--logs", str(tmp_path / "logs"),
                           "--log-level", "info"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
@@ -152,7 +154,7 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
         seen: list[str] = []
         while not any("game 1 (index 1) starts" in ln for ln in seen) and (line := p.stdout.readline().decode()):
             seen.append(line)
-        assert len(agents_of(p.pid)) == 3 + 1, "".join(seen)  # the agents and the router
+        assert len(agents_of(p.pid)) == 2 + 1, "".join(seen)  # the two agent processes and the router
         p.send_signal(sig)
         out = "".join(seen) + p.communicate(timeout=30)[0].decode()
     finally:

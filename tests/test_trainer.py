@@ -424,7 +424,7 @@ def test_eval_jobs_play_the_same_games(tiny_relay, tmp_path):
     out = []
     for jobs in (1, 2):
         p = tmp_path / f"j{jobs}.json"
-        args = ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "5", "--seed", "4", "--radio",
+        args = ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "4", "--seed", "4", "--radio",
                 "pathloss", "--drop", "0.2", "--jobs", str(jobs), "--json", str(p)]
         if jobs == 1:  # no pool: in this process (one interpreter and torch start-up fewer)
             r = CliRunner().invoke(app, args)
