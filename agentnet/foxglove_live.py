@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from agentnet import wire
-from agentnet.ros_messages import DT_NS, LinkCounts, link_figures
+from agentnet.ros_messages import LinkCounts, Stamps, link_figures
 from agentnet.tap import dispatch, drain, serve
 
 log = logging.getLogger("agentnet.foxglove_live")
@@ -86,7 +86,7 @@ class LiveView:
                                             server_listener=Listener(), message_backlog_size=BACKLOG)
         self.url = f"ws://{host}:{self.server.port}"
         self.links = LinkCounts()
-        self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
+        self._stamp = Stamps(realtime)  # the bag's stamps
         self.score = [0, 0]  # this game's captures and breaches so far
         self.scenes = self.logged = self.malformed = self.failed = 0
         self.busy_s = 0.0
@@ -99,11 +99,6 @@ class LiveView:
         if ok:
             time.sleep(SETTLE_S)
         return ok
-
-    def _stamp(self, tick: int) -> int:
-        if not self.realtime:
-            return tick * DT_NS
-        return self.wall.get(tick) or time.time_ns()
 
     def _log(self, channel, msg, stamp: int) -> None:
         channel.log(msg, log_time=stamp)
@@ -130,16 +125,13 @@ class LiveView:
         self._log(self.events, {**ev, "tick": tick}, self._stamp(max(tick, 0)))
 
     def tick(self, tick: int, wall: int, game: int, index: int, step: int, phi, d_alive, p, i_alive) -> None:
-        if self.realtime:
-            self.wall[tick] = wall
-            for t in [t for t in self.wall if t < tick - 1000]:
-                del self.wall[t]
+        self._stamp.went_out(tick, wall)
         self._draw(self._stamp(tick), f"tick {tick} game {game} index {index} step {step}", phi, d_alive, p, i_alive)
         self._link_stats(tick - 2)  # the records of earlier ticks are in by now (as the bag's)
 
     def final(self, tick: int, wall: int, game: int, index: int, step: int, phi, d_alive, p, i_alive,
               summary: dict) -> None:
-        stamp = self._stamp(tick + 1) - 1000 if not self.realtime else wall  # the bag's: before the next tick
+        stamp = self._stamp.final(tick, wall)  # the bag's: before the next tick
         self._draw(stamp, f"tick {tick + 1} game {game} index {index} step {step} final", phi, d_alive, p, i_alive)
         self._link_stats(tick - 1)
         self._log(self.events, {"event": "game_end", "game": game, "index": index, **summary, "tick": tick}, stamp)

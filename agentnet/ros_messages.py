@@ -74,6 +74,31 @@ def ros_name(topic: str) -> str:
     return re.sub(r"/(?=\d)", "/_", re.sub(r"[^A-Za-z0-9_/]", "_", topic))
 
 
+class Stamps:
+    """A tick's stamp, the same in a bag and in every live view: in lockstep tick k is k * DT_NS; in realtime the
+    wall clock when the tick went out (kept for the last 1000 ticks)."""
+
+    def __init__(self, realtime: bool = False):
+        self.realtime = realtime
+        self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
+
+    def went_out(self, tick: int, wall: int) -> None:
+        if self.realtime:
+            self.wall[tick] = wall
+            for t in [t for t in self.wall if t < tick - 1000]:
+                del self.wall[t]
+
+    def __call__(self, tick: int) -> int:
+        if not self.realtime:
+            return tick * DT_NS
+        return self.wall.get(tick) or time.time_ns()
+
+    def final(self, tick: int, wall: int) -> int:
+        """The world after a game's last step (`tick` is that step's): just before the next tick (the next game's
+        first), so it sorts after this game's last step."""
+        return self(tick + 1) - 1000 if not self.realtime else wall
+
+
 class RunMessages:
     """A run's events in, its ROS 2 messages out through `emit`, in the order they are to be written.
 
@@ -83,18 +108,13 @@ class RunMessages:
 
     def __init__(self, team: str, emit: Emit, realtime: bool = False):
         self.ns, self.realtime, self.emit = ros_name(f"/{team}"), realtime, emit
-        self.wall: dict[int, int] = {}  # realtime: tick -> its stamp
+        self._stamp = Stamps(realtime)
         self.links = LinkCounts()
         self.malformed = 0  # agents' records that failed the wire checks (dropped)
         ts = typestore()
         self.T = ts.types
         self.ser = ts.serialize_cdr
         self._world: WorldCdr | None = None
-
-    def _stamp(self, tick: int) -> int:
-        if not self.realtime:
-            return tick * DT_NS
-        return self.wall.get(tick) or time.time_ns()
 
     def _put(self, topic: str, msgtype: str, stamp: int, msg) -> None:
         self.emit(topic, msgtype, stamp, self.ser(msg, msgtype))
@@ -126,10 +146,7 @@ class RunMessages:
 
     def tick(self, tick: int, wall: int, game: int, index: int, step: int, phi, d_alive, p, i_alive) -> None:
         """The world at `tick`, before its step (`wall`: when the tick went out, in ns since the epoch)."""
-        if self.realtime:
-            self.wall[tick] = wall
-            for t in [t for t in self.wall if t < tick - 1000]:
-                del self.wall[t]
+        self._stamp.went_out(tick, wall)
         self._draw(self._stamp(tick), f"tick {tick} game {game} index {index} step {step}", phi, d_alive, p,
                    i_alive)
         self._link_stats(tick - 2)  # the records of earlier ticks are in by now
@@ -137,8 +154,7 @@ class RunMessages:
     def final(self, tick: int, wall: int, game: int, index: int, step: int, phi, d_alive, p, i_alive,
               summary: dict) -> None:
         """The world after a game's last step (`tick` is that step's), and the game's figures."""
-        # just before the next tick (the next game's first), so it sorts after this game's last step
-        stamp = self._stamp(tick + 1) - 1000 if not self.realtime else wall
+        stamp = self._stamp.final(tick, wall)
         self._draw(stamp, f"tick {tick + 1} game {game} index {index} step {step} final", phi, d_alive, p, i_alive)
         self._link_stats(tick - 1)
         self.event({"event": "game_end", "game": game, "index": index, **summary}, tick)
