@@ -12,9 +12,12 @@ An agent process hosts one defender by default, or a group of them (the scenario
 `agents_per_process`: `agentnet run --id 0,1,2`). Process faults act on the whole process: a kill
 takes down every agent it hosts at once, as a crash would, and a restart brings them all back.
 
-Processes are started with subprocess (fork + exec, never a fork of this process after zenoh
-opened), each in its own process group, logging to <logs>/agent-<id>.log (process-<k>.log when it
-hosts several agents) and router.log. Whatever
+The router is started with subprocess; the agent processes are forks of a fork server
+(agentnet/forkserver.py: a process that imported torch and the agent's modules once, and never opens zenoh), so
+a process starts in milliseconds instead of paying about 2 s of CPU for torch's import; this process itself is
+never forked after zenoh opened. Each agent process is in its own process group, logging to
+<logs>/agent-<id>.log (process-<k>.log when it hosts several agents); router.log and forkserver.log beside them.
+Whatever
 happens (end, error, Ctrl-C, SIGTERM), every group gets SIGTERM, then SIGKILL, before `launch`
 returns; agents and the router also exit by themselves if the launcher disappears.
 """
@@ -33,6 +36,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from agentnet.forkserver import Forked, ForkServer
 from agentnet.model import load_model
 from agentnet.scenario import Fault, Scenario, partition_rules
 from agentnet.settings import play_of
@@ -62,28 +66,29 @@ class AgentProcs:
         self.agent_args = list(agent_args or [])  # more `agentnet run` options for every agent (--io ros2 ...)
         self.configs = configs or {}  # agent id -> its own zenoh config file (a secured team: its identity)
         self.groups = groups or []  # process k hosts the agents groups[k]
-        self.procs: dict[int, subprocess.Popen] = {}  # process index -> its process
-        self.dead: list[subprocess.Popen] = []
+        self.procs: dict[int, Forked] = {}  # process index -> its process
+        self.dead: list[Forked] = []
         self.router: subprocess.Popen | None = None
         self.router_cpu_s: float | None = None
+        self.forks: ForkServer | None = None
 
     def start_router(self, cmd: list[str]) -> None:
         with open(self.logs / "router.log", "ab") as out:
             self.router = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                            start_new_session=True)
 
-    def start(self, k: int) -> subprocess.Popen:
+    def start_forks(self) -> None:
+        """Start the fork server; it imports torch while the router starts."""
+        self.forks = ForkServer(self.logs / "forkserver.log")
+
+    def start(self, k: int) -> Forked:
         ids = self.groups[k]
         zopts = replace(self.zopts, config_file=self.configs[ids[0]]) if self.configs else self.zopts
-        cmd = [sys.executable, "-m", "agentnet.cli", "run", "--id", ",".join(map(str, ids)), "--model",
-               str(self.model), "--team", self.team, "--parent-pid", str(os.getpid()), "--log-level", self.log_level,
-               *self.agent_args, *zopts.to_args()]
-        out = open(self.logs / (f"agent-{ids[0]}.log" if len(ids) == 1 else f"process-{k}.log"), "ab")
-        try:
-            p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                 start_new_session=True)
-        finally:
-            out.close()
+        # --parent-pid: the fork server, the process's parent; it exits when this process is gone
+        argv = ["run", "--id", ",".join(map(str, ids)), "--model", str(self.model), "--team", self.team,
+                "--parent-pid", str(self.forks.proc.pid), "--log-level", self.log_level, *self.agent_args,
+                *zopts.to_args()]
+        p = self.forks.spawn(argv, self.logs / (f"agent-{ids[0]}.log" if len(ids) == 1 else f"process-{k}.log"))
         self.procs[k] = p
         return p
 
@@ -97,6 +102,7 @@ class AgentProcs:
     def rss_mb(self) -> dict[str, float]:
         """Resident memory now (MB): the agent processes together, the router, and this process."""
         return {"agents": sum(rss_mb(p.pid) or 0.0 for p in self.procs.values()),
+                "forkserver": (rss_mb(self.forks.proc.pid) or 0.0) if self.forks is not None else 0.0,
                 "router": (rss_mb(self.router.pid) or 0.0) if self.router is not None else 0.0,
                 "launcher": rss_mb(os.getpid()) or 0.0}
 
@@ -123,6 +129,9 @@ class AgentProcs:
             p.wait()
         codes = {i: p.returncode for k, p in sorted(self.procs.items()) for i in self.groups[k]}
         self.procs.clear()
+        if self.forks is not None:  # after the agents: it tells their exit codes
+            self.forks.close()
+            self.forks = None
         if self.router is not None:  # last: the agents and the simulator talk through it
             self.router_cpu_s = cpu_seconds(self.router.pid)
             _signal_group(self.router, signal.SIGTERM)
@@ -156,7 +165,7 @@ def cpu_seconds(pid: int) -> float | None:
         return None
 
 
-def _signal_group(p: subprocess.Popen, sig: int) -> None:
+def _signal_group(p: subprocess.Popen | Forked, sig: int) -> None:
     try:
         os.killpg(p.pid, sig)
     except (ProcessLookupError, PermissionError):
@@ -303,6 +312,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     eps: list[str] = []
     try:
         procs.start_router(router_cmd)
+        procs.start_forks()
         eps = bound_endpoints([own_ep, *extra], procs.router.pid, ROUTER_START_S,
                               alive=lambda: procs.router.poll() is None)
         if eps is None:

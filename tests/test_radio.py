@@ -256,18 +256,15 @@ def test_agentnet_run_radio_and_its_no_positions_fallback(tiny_model, team, monk
     games trainer eval plays under that radio. Then the same launch with observations that carry no team
     positions (a simulator before the radio): each agent counts a no_positions drop for every tick it plays,
     keeps running, and reads every message, so the games are those without a radio."""
-    import subprocess
+    from agentnet import wire
+    from agentnet.forkserver import ForkServer
 
-    from agentnet import launcher, wire
+    spawn = ForkServer.spawn
 
-    popen = subprocess.Popen
+    def with_radio(self, argv, log):  # every agent process gets --radio on its command line
+        return spawn(self, [*argv, "--radio", "disc:0.5"] if argv[0] == "run" else argv, log)
 
-    def with_radio(cmd, *a, **kw):  # every agent process gets --radio on its command line
-        if cmd[1:4] == ["-m", "agentnet.cli", "run"]:
-            cmd = [*cmd, "--radio", "disc:0.5"]
-        return popen(cmd, *a, **kw)
-
-    monkeypatch.setattr(launcher.subprocess, "Popen", with_radio)
+    monkeypatch.setattr(ForkServer, "spawn", with_radio)
     n, games, seed = 4, 1, 3
     m = load_model(tiny_model)
 

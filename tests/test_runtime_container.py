@@ -343,17 +343,21 @@ main()
 def test_launch_reports_an_agent_whose_thread_died(tiny_model, team, tmp_path, monkeypatch, method, thread):
     """Agent 1's process (its own `agentnet run`) dies of an exception on a thread at tick ~15: the launch goes on
     without it, its exit code in the report is CRASH_EXIT, its log names the thread, the others exit 0."""
-    from agentnet import launcher
     from agentnet.container import CRASH_EXIT
+    from agentnet.forkserver import ForkServer
 
-    popen = subprocess.Popen
+    spawn = ForkServer.spawn
 
-    def crashing(cmd, *a, **kw):  # only agent 1's process runs the crashing code
-        if cmd[1:4] == ["-m", "agentnet.cli", "run"] and cmd[cmd.index("--id") + 1] == "1":
-            cmd = [cmd[0], "-c", CRASHING_AGENT.format(method=method), *cmd[3:]]
-        return popen(cmd, *a, **kw)
+    def crashing(self, argv, log):  # only agent 1's process runs the crashing code: a python of its own
+        if argv[argv.index("--id") + 1] != "1":
+            return spawn(self, argv, log)
+        argv[argv.index("--parent-pid") + 1] = str(os.getpid())  # its parent is this process, not the server
+        with open(log, "ab") as out:
+            return subprocess.Popen([sys.executable, "-c", CRASHING_AGENT.format(method=method), *argv],
+                                    stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
 
-    monkeypatch.setattr(launcher.subprocess, "Popen", crashing)
+    monkeypatch.setattr(ForkServer, "spawn", crashing)
     rep = launch(scenario(tiny_model, team, n=3, games=2, seed=3, max_steps=80), logs=tmp_path / "logs")
     assert rep["agent_exit_codes"] == {"0": 0, "1": CRASH_EXIT, "2": 0}
     log_text = (tmp_path / "logs" / "agent-1.log").read_text()

@@ -154,7 +154,7 @@ def test_interrupted_launch_leaves_no_process(tiny_model, team, tmp_path, sig):
         seen: list[str] = []
         while not any("game 1 (index 1) starts" in ln for ln in seen) and (line := p.stdout.readline().decode()):
             seen.append(line)
-        assert len(agents_of(p.pid)) == 2 + 1, "".join(seen)  # the two agent processes and the router
+        assert len(agents_of(p.pid)) == 2 + 2, "".join(seen)  # the two agent processes, the router, the fork server
         p.send_signal(sig)
         out = "".join(seen) + p.communicate(timeout=30)[0].decode()
     finally:
