@@ -60,6 +60,7 @@ def _child(argv: list[str], log: str, private: list[int]) -> None:
         os.close(out)
         os.close(null)
         sys.argv = ["agentnet", *argv]
+        _name(f"agent {argv[argv.index('--id') + 1]}" if "--id" in argv else f"agentnet {argv[0]}")
         from agentnet.cli import app
 
         app(args=argv, prog_name="agentnet")
@@ -79,6 +80,17 @@ def _child(argv: list[str], log: str, private: list[int]) -> None:
             sys.stderr.flush()
         finally:
             os._exit(code)
+
+
+def _name(name: str) -> None:
+    """The process's name as top and `ps -o comm` show it (Linux; 15 bytes): its command line stays the fork
+    server's, which names the launcher with --parent-pid."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(15, name.encode()[:15] + b"\0", 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
 
 
 def serve(parent_pid: int) -> None:

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 
@@ -27,6 +28,18 @@ def test_a_forked_command_logs_and_its_exit_code_comes_back(server, tmp_path):
     assert bad.wait(30) == 2  # `run`'s clear error for a missing model folder
     assert "none" in (tmp_path / "bad.log").read_text()
     assert ok.pid != bad.pid != server.proc.pid
+
+
+def test_a_forked_process_is_named_by_its_command(server, tmp_path):
+    """Its command line is the server's; top and `ps -o comm` show what it runs (an agent: "agent <ids>")."""
+    q = server.spawn(["router", "--listen", "tcp/127.0.0.1:0", "--parent-pid", str(server.proc.pid)],
+                     tmp_path / "q.log")
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{q.pid}/comm").read_text().strip() != "agentnet router" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert Path(f"/proc/{q.pid}/comm").read_text().strip() == "agentnet router"
+    os.killpg(q.pid, signal.SIGKILL)
+    q.wait(10)
 
 
 def test_a_killed_process_group_reads_as_the_signal(server, tmp_path):

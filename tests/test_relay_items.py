@@ -179,3 +179,34 @@ def test_tiny_relay_with_teacher_and_beyond_head_trains_and_resumes(tmp_path):
     m = load_model(tmp_path / "b")
     assert m.relay and m.width == 3 and m.manifest["network"]["angle_byte"]
     assert not any("head" in k for k in torch.jit.load(str(tmp_path / "b" / "mu.pt")).state_dict())
+
+
+def test_lockstep_with_relayed_items_plays_trainer_evals_games(tmp_path, team, no_leaks):
+    """Real agent processes of a relayed-items model (psi fixed, three bytes: own angle and the farthest heard
+    on each side), a disc radio and a lossy link: the same games as trainer eval, step for step, and not those
+    of a team whose psi relays nothing (bytes 1 and 2 the sender's own angle, the edge token)."""
+    from agentnet.launcher import launch
+    from agentnet.scenario import parse
+    from sim.radio import parse as radio_parse
+    from sim.rollout import rollout
+
+    torch.manual_seed(4)
+    model = export_model(TeamNet(Config(fov=360, **ITEMS, **TINY)), tmp_path / "items")
+    n, games, seed = 5, 2, 3
+    sc = parse({"model": str(model), "team": team, "n": n, "games": games, "seed": seed, "radio": "disc:0.9",
+                "link": {"drop": 0.2}, "processes": [[0, 1, 2], [3, 4]]}, f"{team}.toml")
+    rep = launch(sc, record=True)
+    m = load_model(model)
+    res = rollout(n, seed, indices=range(games), policy=team_policy(m.psi, m.mu, True, 3), fov=m.fov,
+                  record=True, link=sc.link, radio=radio_parse("disc:0.9"), width=3)
+    assert [g["policy"] for g in rep["results"][0]["per_game"]] == res.captures.tolist()
+    np.testing.assert_array_equal(rep["traj"]["phi"], res.traj["phi"])
+    assert rep["drops"].get("radio", 0) > 0
+
+    def edge(own, intr, seen, vals, heard):  # psi hears only itself: it relays nobody
+        K, N = heard.shape
+        return m.psi(own, intr, seen, vals, heard & (torch.arange(N) == (torch.arange(K) % N)[:, None]))
+
+    blind = rollout(n, seed, indices=range(games), policy=team_policy(edge, m.mu, True, 3), fov=m.fov, record=True,
+                    link=sc.link, radio=radio_parse("disc:0.9"), width=3)
+    assert blind.traj["phi"].shape != res.traj["phi"].shape or not np.array_equal(blind.traj["phi"], res.traj["phi"])
