@@ -53,7 +53,7 @@ Record = Annotated[Path | None, typer.Option(
 
 Ros2 = Annotated[bool, typer.Option(
     "--ros2", help="publish the run live on ROS 2 topics, the topics and types of a recorded bag "
-    "(docs/recording.md, Live topics; needs the ros2 extra: pip install 'agentnet[ros2]')",
+    "(docs/recording.md, Live topics; needs the ros2 extra: pip install 'agentnet\\[ros2]')",
     rich_help_panel="Live views")]
 Foxglove = Annotated[int | None, typer.Option(
     "--foxglove", min=0, max=65535, metavar="PORT", help="serve a live view to the Foxglove app on this port, e.g. "

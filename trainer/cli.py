@@ -123,8 +123,17 @@ def eval_(settings: dict, link: dict) -> None:
     except ValueError as e:
         _fail(str(e))
     rows = []
-    pool = None
-    if jobs > 1:  # spawned, so a worker starts clean of this process's torch threads
+    pool, stop = None, None
+    if cfg.ray:  # Ray tasks, in chunks as --jobs deals them (trainer/cluster.py)
+        from trainer.cluster import RayPool, connect
+
+        try:
+            ray, stop = connect(None if cfg.ray == "local" else cfg.ray)
+        except (ValueError, ConnectionError, RuntimeError) as e:
+            _fail(f"--ray {cfg.ray}: {e}")
+        pool = RayPool(ray, model, chunks=min(games, 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)))
+        jobs, policy = pool.chunks, model
+    elif jobs > 1:  # spawned, so a worker starts clean of this process's torch threads
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
@@ -137,9 +146,13 @@ def eval_(settings: dict, link: dict) -> None:
     finally:
         if pool is not None:
             pool.shutdown()
+        if stop is not None:
+            stop()
     res = {"model": model, "fov": f, "width": width, "comm_dropout": comm, "drop": drop, "seed": seed,
            "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
            "tick_ms": tick_ms if stale else None, "max_age": max_age, "results": rows}
+    if cfg.ray:  # where the games ran: games per Ray node id
+        res["ray"] = {"address": cfg.ray, "chunks": jobs, "nodes": dict(sorted(pool.nodes.items()))}
     where = f", radio {radio_spec.label()}" if radio_spec else ""
     if stale:
         where += f", latency {latency_ms:g}+-{jitter_ms:g} ms at {tick_ms:g} ms ticks, max age {max_age}"

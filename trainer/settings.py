@@ -38,6 +38,9 @@ class EvalConfig:
                           "cores makes them spin.", min=1)
     jobs: int = option(1, "Worker processes, each playing every JOBS-th game (one thread each): the same games, "
                        "game for game, in less time on several cores.", min=1)
+    ray: str | None = option(None, "Play the games as tasks on a Ray cluster (the same games): 'local' starts one on "
+                             "this machine for this run, or give the address of a running one: auto, HOST:PORT or "
+                             "ray://HOST:10001. Needs the cluster extra: pip install 'agentnet\\[cluster]'.")
 
     def problems(self, link: LinkSpec) -> list[str]:
         """Every setting outside its declared rule (named as its option), then what the settings and the link

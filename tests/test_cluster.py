@@ -1,0 +1,70 @@
+"""Evaluation on a Ray cluster (trainer/cluster.py): a two-node cluster on this machine, as
+ray.cluster_utils.Cluster makes one, plays `trainer eval`'s games on both nodes, game for game those of
+`--jobs 1`, and leaves nothing running."""
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from trainer.cli import app
+
+ray = pytest.importorskip("ray")
+
+
+def ray_processes() -> list[str]:
+    """Ray's own processes on this machine (raylet, gcs_server, workers)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if "raylet" in cmd or "gcs_server" in cmd or "ray::" in cmd or "default_worker.py" in cmd:
+                out.append(cmd[:120])
+    return out
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A head and one worker node, one CPU each, in a temp folder that goes with them."""
+    from ray.cluster_utils import Cluster
+
+    tmp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
+    small = {"num_cpus": 1, "object_store_memory": 80 * 2**20}
+    c = Cluster(initialize_head=True, head_node_args={**small, "include_dashboard": False, "temp_dir": tmp})
+    c.add_node(**small)
+    c.wait_for_nodes()
+    yield c
+    c.shutdown()
+    shutil.rmtree(tmp, ignore_errors=True)
+    assert not Path(tmp).exists()
+    assert ray_processes() == [], "Ray processes left behind"
+
+
+@pytest.mark.xdist_group("ray")
+def test_eval_on_two_nodes_plays_the_games_of_one_process(cluster, tiny_relay, tmp_path):
+    run = CliRunner().invoke
+    args = ["eval", "--model", str(tiny_relay), "--sizes", "3,5", "--games", "6", "--seed", "5", "--radio", "disc:1.0",
+            "--drop", "0.2"]
+    one = run(app, [*args, "--json", str(tmp_path / "one.json")])
+    assert one.exit_code == 0, one.output
+    on_ray = run(app, [*args, "--ray", cluster.address, "--json", str(tmp_path / "ray.json")])
+    assert on_ray.exit_code == 0, on_ray.output
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("one.json", "ray.json"))
+    assert [r["per_game"] for r in b["results"]] == [r["per_game"] for r in a["results"]]
+    assert len(b["ray"]["nodes"]) == 2 and sum(b["ray"]["nodes"].values()) == 12  # both nodes played
+    assert not ray.is_initialized()  # the driver left the cluster
+
+
+@pytest.mark.xdist_group("ray")
+def test_an_unreachable_address_is_a_clear_error(tmp_path):
+    r = CliRunner().invoke(app, ["eval", "--model", "greedy", "--sizes", "3", "--games", "1", "--ray",
+                                 "127.0.0.1:1"])
+    assert r.exit_code != 0
+    assert "--ray 127.0.0.1:1" in r.output
+    assert not ray.is_initialized()
