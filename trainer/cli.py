@@ -97,32 +97,15 @@ def eval_(settings: dict, link: dict) -> None:
     from rich.table import Table
 
     from sim.radio import parse as radio_parse
-    from trainer.evaluate import BASELINES, baseline_policy, evaluate, parse_sizes, team_policy
+    from trainer.evaluate import BASELINES, run_eval
 
-    # The names the results below are built from.
-    model, fov, games, seed, tick_ms, json_path, plot, jobs = (cfg.model, cfg.fov, cfg.games, cfg.seed, cfg.tick_ms,
-                                                               cfg.json, cfg.plot, cfg.jobs)
-    link, drop, latency_ms, jitter_ms = spec, spec.drop, spec.latency_ms, spec.jitter_ms
-    stale, max_age = cfg.stale(spec), cfg.age(spec)
-    try:
-        sz = parse_sizes(cfg.sizes)
-        radio_spec = radio_parse(cfg.radio) if cfg.radio else None
-        if model in BASELINES:
-            width, comm = None, None
-            f = fov or 360
-            policy = baseline_policy(model)
-            w = 1
-        else:
-            from agentnet.model import load_model
+    if cfg.model not in BASELINES:  # a broken folder fails here, before any worker starts
+        from agentnet.model import load_model
 
-            m = load_model(model)
-            f = fov or m.fov
-            width, comm = m.width, m.manifest.get("comm_dropout")
-            w = max(m.width, 1)
-            policy = team_policy(m.psi, m.mu, m.relay, w)
-    except ValueError as e:
-        _fail(str(e))
-    rows = []
+        try:
+            load_model(cfg.model)
+        except ValueError as e:
+            _fail(str(e))
     pool, stop = None, None
     if cfg.ray:  # Ray tasks, in chunks as --jobs deals them (trainer/cluster.py)
         from trainer.cluster import RayPool, connect
@@ -131,29 +114,29 @@ def eval_(settings: dict, link: dict) -> None:
             ray, stop = connect(None if cfg.ray == "local" else cfg.ray)
         except (ValueError, ConnectionError, RuntimeError) as e:
             _fail(f"--ray {cfg.ray}: {e}")
-        pool = RayPool(ray, model, chunks=min(games, 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)))
-        jobs, policy = pool.chunks, model
-    elif jobs > 1:  # spawned, so a worker starts clean of this process's torch threads
+        pool = RayPool(ray, cfg.model, chunks=min(cfg.games, 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)))
+    elif cfg.jobs > 1:  # spawned, so a worker starts clean of this process's torch threads
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
-        policy = model
+        pool = ProcessPoolExecutor(cfg.jobs, mp_context=multiprocessing.get_context("spawn"))
     try:
-        for n in track(sz, description=f"eval {model}"):
-            rows += evaluate(policy, f, [n], games, seed, link=link, radio=radio_spec, width=w, pool=pool, jobs=jobs,
-                             tick_ms=tick_ms if stale else None, max_age=max_age)
+        res = run_eval(cfg, spec, pool=pool, jobs=pool.chunks if cfg.ray else cfg.jobs,
+                       sizes=lambda sz: track(sz, description=f"eval {cfg.model}"))
+    except ValueError as e:
+        _fail(str(e))
     finally:
         if pool is not None:
             pool.shutdown()
         if stop is not None:
             stop()
-    res = {"model": model, "fov": f, "width": width, "comm_dropout": comm, "drop": drop, "seed": seed,
-           "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
-           "tick_ms": tick_ms if stale else None, "max_age": max_age, "results": rows}
     if cfg.ray:  # where the games ran: games per Ray node id
-        res["ray"] = {"address": cfg.ray, "chunks": jobs, "nodes": dict(sorted(pool.nodes.items()))}
-    where = f", radio {radio_spec.label()}" if radio_spec else ""
+        res["ray"] = {"address": cfg.ray, "chunks": pool.chunks, "nodes": dict(sorted(pool.nodes.items()))}
+    model, f, drop, seed, games, json_path, plot = (res["model"], res["fov"], res["drop"], res["seed"], cfg.games,
+                                                    cfg.json, cfg.plot)
+    rows, radio_spec, stale = res["results"], cfg.radio, res["tick_ms"] is not None
+    latency_ms, jitter_ms, tick_ms, max_age = spec.latency_ms, spec.jitter_ms, res["tick_ms"], res["max_age"]
+    where = f", radio {radio_parse(radio_spec).label()}" if radio_spec else ""
     if stale:
         where += f", latency {latency_ms:g}+-{jitter_ms:g} ms at {tick_ms:g} ms ticks, max age {max_age}"
     t = Table("n", "expert", "policy", "ratio",

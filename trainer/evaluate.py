@@ -172,3 +172,35 @@ def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress
         if progress is not None:
             progress(n, out[-1])
     return out
+
+
+def run_eval(cfg, link: LinkSpec, pool=None, jobs: int = 1, sizes=None) -> dict:
+    """`trainer eval` without its console: an EvalConfig and a checked link -> the results dict it writes
+    (docs/design.md, section 7). `pool`: an executor of `jobs` workers (or trainer.cluster.RayPool) that plays
+    chunks of games from the model folder's name; `sizes`: wraps the list of sizes (a progress bar).
+    ValueError for a model folder or setting that cannot be played."""
+    from sim.radio import parse as radio_parse
+
+    stale, max_age = cfg.stale(link), cfg.age(link)
+    sz = parse_sizes(cfg.sizes)
+    radio_spec = radio_parse(cfg.radio) if cfg.radio else None
+    if cfg.model in BASELINES:
+        width, comm, f, w = None, None, cfg.fov or 360, 1
+        policy = baseline_policy(cfg.model)
+    else:
+        from agentnet.model import load_model
+
+        m = load_model(cfg.model)
+        f = cfg.fov or m.fov
+        width, comm = m.width, m.manifest.get("comm_dropout")
+        w = max(m.width, 1)
+        policy = team_policy(m.psi, m.mu, m.relay, w)
+    if pool is not None:
+        policy = cfg.model  # the workers load it themselves
+    rows = []
+    for n in (sizes or list)(sz):
+        rows += evaluate(policy, f, [n], cfg.games, cfg.seed, link=link, radio=radio_spec, width=w, pool=pool,
+                         jobs=jobs, tick_ms=cfg.tick_ms if stale else None, max_age=max_age)
+    return {"model": cfg.model, "fov": f, "width": width, "comm_dropout": comm, "drop": link.drop, "seed": cfg.seed,
+            "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
+            "tick_ms": cfg.tick_ms if stale else None, "max_age": max_age, "results": rows}
