@@ -35,6 +35,9 @@ def cluster():
     from ray.cluster_utils import Cluster
 
     tmp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
+    # Ray's own temp folder: the Cluster writes its address there (ray_current_cluster) and removes it at shutdown
+    Path("/tmp/ray").mkdir(exist_ok=True)
+    default = set(Path("/tmp/ray").glob("*"))
     small = {"num_cpus": 1, "object_store_memory": 80 * 2**20}
     c = Cluster(initialize_head=True, head_node_args={**small, "include_dashboard": False, "temp_dir": tmp})
     c.add_node(**small)
@@ -43,6 +46,7 @@ def cluster():
     c.shutdown()
     shutil.rmtree(tmp, ignore_errors=True)
     assert not Path(tmp).exists()
+    assert set(Path("/tmp/ray").glob("*")) == default, "a stale Ray address or session left in /tmp/ray"
     assert ray_processes() == [], "Ray processes left behind"
 
 
@@ -67,4 +71,20 @@ def test_an_unreachable_address_is_a_clear_error(tmp_path):
                                  "127.0.0.1:1"])
     assert r.exit_code != 0
     assert "--ray 127.0.0.1:1" in r.output
+    assert not ray.is_initialized()
+
+
+@pytest.mark.xdist_group("ray")
+def test_a_sweep_on_the_cluster_writes_the_files_of_a_local_one(cluster, tiny_relay, tmp_path):
+    """Points as Ray tasks (the model's files sent through the object store) write what local workers write."""
+    files = {}
+    for where, args in (("local", []), ("ray", ["--ray", cluster.address])):
+        s = tmp_path / f"{where}.toml"
+        s.write_text(f'out = "{tmp_path}/{where}/p_{{model}}_{{radio}}.json"\n[eval]\nsizes = "3"\ngames = 3\n'
+                     f'seed = 7\n[grid]\nmodel = ["{tiny_relay}", "flood"]\nradio = ["disc:0.8", "disc:1.6"]\n')
+        r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress", *args])
+        assert r.exit_code == 0 and "4 points written" in r.output, r.output
+        files[where] = {f.name: {k: v for k, v in json.loads(f.read_text()).items() if k not in ("provenance", "sweep")}
+                        for f in (tmp_path / where).glob("*.json")}
+    assert len(files["ray"]) == 4 and files["ray"] == files["local"]
     assert not ray.is_initialized()

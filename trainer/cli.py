@@ -156,6 +156,42 @@ def eval_(settings: dict, link: dict) -> None:
 
 
 @app.command()
+def sweep(
+    spec: Path = typer.Argument(..., help="A sweep spec (TOML): the grid of trainer eval points and the file of each "
+                                "(sweeps/*.toml; docs/cluster.md)."),
+    jobs: int = typer.Option(1, min=1, help="Local worker processes, one point each at a time."),
+    ray: str | None = typer.Option(None, help="Run the points as Ray tasks: 'local' starts a cluster on this "
+                                   "machine for this run; or a running cluster's address (auto, HOST:PORT, "
+                                   "ray://HOST:10001). Needs the cluster extra."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="List the points and which are done; play nothing."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Play a grid of `trainer eval` points, each written to its results file (with its provenance) as soon as it
+    finishes. A rerun skips the points whose file exists; points that did not finish are listed, and exit 1."""
+    from trainer import sweep as sw
+
+    try:
+        points = sw.parse(spec)
+    except ValueError as e:
+        _fail(str(e))
+    if dry_run:
+        for p in points:
+            typer.echo(f"{'done' if sw.done(p) else 'todo'}  {p.out}  {sw.eval_command(p.settings)}")
+        return
+    try:
+        rep = sw.run(spec, points, jobs=jobs, ray_address=ray, progress=progress)
+    except (ValueError, ConnectionError, RuntimeError) as e:
+        _fail(f"--ray {ray}: {e}" if ray else str(e))
+    typer.echo(f"{len(rep['written'])} points written, {len(rep['skipped'])} already done, "
+               f"{len(rep['failed'])} failed")
+    if rep["failed"]:
+        typer.echo("rerun the sweep to play these again:", err=True)
+        for out, why in rep["failed"].items():
+            typer.echo(f"  {out}: {why}", err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="Folder for the figures."),
     results: Path = typer.Option(Path("results/docs"), help="Folder of eval results JSON (from trainer eval --json)."),

@@ -80,21 +80,28 @@ def model_blob(folder: str) -> dict:
 _LOADED: dict[str, tuple] = {}  # a worker process's policies, by hash
 
 
+def unpacked(blob: dict) -> str:
+    """A model blob as a folder in this worker's temp folder (written once per hash): its path."""
+    key = blob["hash"]
+    folder = Path(tempfile.gettempdir()) / f"agentnet-model-{key[:16]}"
+    if not (folder / "manifest.json").exists():
+        part = Path(tempfile.mkdtemp(prefix=folder.name + "-"))
+        for name, data in blob["files"].items():
+            (part / name).write_bytes(data)
+        try:
+            part.rename(folder)  # whole or not at all: another worker may have written it meanwhile
+        except OSError:
+            shutil.rmtree(part, ignore_errors=True)
+    return str(folder)
+
+
 def _policy(policy) -> tuple:
-    """A baseline name, or a model blob written once to this worker's temp folder and loaded."""
+    """A baseline name, or a model blob, loaded once per worker process."""
     from trainer.evaluate import load_policy
 
-    if isinstance(policy, str):
-        key = policy
-        if key not in _LOADED:
-            _LOADED[key] = load_policy(policy)
-        return _LOADED[key]
-    key = policy["hash"]
+    key = policy if isinstance(policy, str) else policy["hash"]
     if key not in _LOADED:
-        folder = Path(tempfile.mkdtemp(prefix=f"agentnet-model-{key[:12]}-"))
-        for name, data in policy["files"].items():
-            (folder / name).write_bytes(data)
-        _LOADED[key] = load_policy(str(folder))
+        _LOADED[key] = load_policy(policy if isinstance(policy, str) else unpacked(policy))
     return _LOADED[key]
 
 

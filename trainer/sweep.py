@@ -1,0 +1,211 @@
+"""`trainer sweep SPEC.toml`: a grid of `trainer eval` points, each written to its own results file as soon as it
+finishes, with its provenance. A rerun skips the points whose file exists, so a sweep that was stopped (or lost a
+worker) goes on where it was; the sweep says which points did not finish. docs/cluster.md shows a spec.
+
+A spec:
+
+    out = "results/docs/radio_{model}_{radio}.json"   # one file per point; {axis} is the point's label on it
+    [eval]                                            # settings every point shares (trainer eval's options)
+    sizes = "9,15"
+    games = 200
+    seed = 2026
+    [grid]                                            # one point per combination, in this order
+    model = ["engineered", "models/fov360-w1"]
+    radio = ["disc:2.0", "disc:1.0"]
+    [labels]                                          # optional: a value's label in file names
+    radio = ["2.0", "1.0"]                            # (default: a model folder's name, else the value)
+    [[point]]                                         # optional: single points beside the grid
+    out = "results/docs/radio_greedy.json"
+    model = "greedy"
+
+Keys are trainer eval's options with '_' for '-' (max_age, latency_ms, ...), link options included. Points run
+in local worker processes (--jobs) or as Ray tasks (--ray), one task per point; each plays its games in one
+process, so its results are those of `trainer eval --jobs 1` with the same settings.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from sim.link import LinkSpec
+from trainer.settings import EvalConfig
+
+LINK = {f.name for f in fields(LinkSpec)}
+EVAL = {f.name for f in fields(EvalConfig)} - {"json", "plot", "jobs", "ray", "threads"}
+
+
+@dataclass(frozen=True)
+class Point:
+    out: Path  # its results file
+    settings: dict  # trainer eval settings (EvalConfig's and LinkSpec's fields)
+
+    def config(self) -> tuple[EvalConfig, LinkSpec]:
+        ev = {k: v for k, v in self.settings.items() if k in EVAL}
+        return EvalConfig(**ev), LinkSpec(**{k: v for k, v in self.settings.items() if k in LINK})
+
+
+def label(axis: str, value) -> str:
+    if axis == "model" and isinstance(value, str) and "/" in value:
+        return Path(value).name
+    return str(value)
+
+
+def parse(path: Path) -> list[Point]:
+    """A spec file -> its points, every one checked as trainer eval checks its options (ValueError naming the
+    spec and the point)."""
+    try:
+        spec = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"{path}: {e}") from None
+    unknown = set(spec) - {"out", "eval", "grid", "labels", "point", "description"}
+    if unknown:
+        raise ValueError(f"{path}: unknown keys {sorted(unknown)} (use out, eval, grid, labels, point)")
+    base, grid, labels = spec.get("eval", {}), spec.get("grid", {}), spec.get("labels", {})
+    points = []
+    if grid:
+        if "out" not in spec:
+            raise ValueError(f"{path}: a [grid] needs out = \"...{{axis}}...json\", the file of each point")
+        for axis, values in grid.items():
+            if not isinstance(values, list) or not values:
+                raise ValueError(f"{path}: grid.{axis} must be a non-empty list")
+            if axis in labels and len(labels[axis]) != len(values):
+                raise ValueError(f"{path}: labels.{axis} has {len(labels[axis])} labels for {len(values)} values")
+        axes = list(grid)
+        for combo in itertools.product(*(range(len(grid[a])) for a in axes)):
+            vals = {a: grid[a][i] for a, i in zip(axes, combo, strict=True)}
+            names = {a: labels[a][i] if a in labels else label(a, vals[a]) for a, i in zip(axes, combo, strict=True)}
+            try:
+                out = spec["out"].format(**names)
+            except KeyError as e:
+                raise ValueError(f"{path}: out names {e}, which is no grid axis") from None
+            points.append(Point(Path(out), {**base, **vals}))
+    for extra in spec.get("point", []):
+        if "out" not in extra:
+            raise ValueError(f"{path}: every [[point]] needs its out file")
+        points.append(Point(Path(extra["out"]), {**base, **{k: v for k, v in extra.items() if k != "out"}}))
+    seen = set()
+    for p in points:
+        if p.out in seen:
+            raise ValueError(f"{path}: two points write {p.out}")
+        seen.add(p.out)
+        bad = set(p.settings) - EVAL - LINK
+        if bad:
+            raise ValueError(f"{path}: point {p.out}: unknown settings {sorted(bad)}")
+        try:
+            cfg, link = p.config()
+            link.validate("link")
+            problems = cfg.problems(link)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{path}: point {p.out}: {e}") from None
+        if problems:
+            raise ValueError(f"{path}: point {p.out}: {'; '.join(problems)}")
+    return points
+
+
+def done(p: Point) -> bool:
+    """A point is done when its file holds results (a file cut short by a kill is not)."""
+    try:
+        return "results" in json.loads(p.out.read_text())
+    except (OSError, ValueError):
+        return False
+
+
+def play(settings: dict, blob=None) -> dict:
+    """One point, in a worker: its results dict. `blob`: the model's files (trainer.cluster), on Ray."""
+    import torch
+
+    torch.set_num_threads(1)
+    p = Point(Path("-"), settings)
+    cfg, link = p.config()
+    if blob is not None:
+        from trainer.cluster import unpacked
+
+        cfg = EvalConfig(**{**{k: v for k, v in settings.items() if k in EVAL}, "model": unpacked(blob)})
+    from trainer.evaluate import run_eval
+
+    res = run_eval(cfg, link)
+    res["model"] = settings["model"]  # the name the spec gave, not a worker's copy
+    return res
+
+
+def eval_command(settings: dict) -> str:
+    """The trainer eval command line that plays one point alone."""
+    import shlex
+
+    args = ["trainer", "eval"]
+    for k, v in settings.items():
+        name = "--" + k.replace("_", "-")
+        if isinstance(v, bool):
+            args.append(name if v else "--no-" + name[2:])
+        else:
+            args += [name, str(v)]
+    return shlex.join(args)
+
+
+def write_point(p: Point, res: dict, spec: Path) -> None:
+    """The point's file, whole or not at all (written beside it, then renamed)."""
+    import os
+
+    from sim.report import write_results
+
+    res = {**res, "sweep": {"spec": str(spec), "point": p.settings, "eval_command": eval_command(p.settings)}}
+    tmp = p.out.with_name(p.out.name + ".part")
+    write_results(tmp, res)
+    os.replace(tmp, p.out)
+
+
+def run(spec: Path, points: list[Point], jobs: int = 1, ray_address: str | None = None, progress: bool = True,
+        on_done=None) -> dict:
+    """Play every point whose file is missing, writing each as it finishes. Returns {"skipped": [...],
+    "written": [...], "failed": {out: why}}: a point that failed (its worker killed, an error) has no file, and a
+    rerun plays it."""
+    from rich.progress import Progress
+
+    todo = [p for p in points if not done(p)]
+    report = {"skipped": [str(p.out) for p in points if p not in todo], "written": [], "failed": {}}
+    if not todo:
+        return report
+
+    def finished(p: Point, get) -> None:
+        try:
+            res = get()
+        except Exception as e:  # a worker lost, or a point that cannot be played: the others go on
+            report["failed"][str(p.out)] = f"{type(e).__name__}: {e}"
+            return
+        write_point(p, res, spec)
+        report["written"].append(str(p.out))
+        if on_done is not None:
+            on_done(p)
+
+    with Progress(disable=not progress, transient=False) as bar:
+        task = bar.add_task(f"sweep {spec}", total=len(todo))
+        if ray_address is not None:
+            from trainer.cluster import connect, model_blob
+
+            ray, stop = connect(None if ray_address == "local" else ray_address)
+            try:
+                remote = ray.remote(num_cpus=1, max_retries=2)(play)
+                blobs = {m: ray.put(model_blob(m)) for m in {p.settings["model"] for p in todo}
+                         if Path(m).is_dir()}
+                refs = {remote.remote(p.settings, blobs.get(p.settings["model"])): p for p in todo}
+                pending = list(refs)
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    finished(refs[ready[0]], lambda r=ready[0]: ray.get(r))
+                    bar.advance(task)
+            finally:
+                stop()
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = {pool.submit(play, p.settings): p for p in todo}
+                for f in as_completed(futures):
+                    finished(futures[f], f.result)
+                    bar.advance(task)
+    return report
