@@ -30,4 +30,4 @@ large greedy360 --model greedy --fov 360
 large greedy180 --model greedy --fov 180
 large engineered --model engineered --fov 360
 wait
-scripts/drop_sweep.sh  # the drop-rate figure
+.venv/bin/trainer sweep sweeps/drop.toml --jobs 2  # the drop-rate figure

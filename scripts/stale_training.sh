@@ -2,7 +2,7 @@
 # Training on stale messages, against its twin. Both fine-tune the shipped fov360-w1 for 2,000 steps with the
 # same recipe (--init, lr 3e-4, 2 DAgger rounds, the first at step 0, seed 3); the stale one also plays its DAgger
 # games and reads its teammates' messages with 0-200 ms of latency (+-10 ms jitter) at 20 ms ticks, up to 10 ticks
-# old. Then both are evaluated as scripts/latency_sweep.sh evaluates the shipped models: n = 9 and 15, 200 paired
+# old. Then both are evaluated as sweeps/latency.toml evaluates the shipped models: n = 9 and 15, 200 paired
 # games per point on held-out seed 2026, latency 0, 100 and 200 ms (0, 5 and 10 ticks), no jitter. Resumable:
 # training resumes from its checkpoint and results already written are skipped. RUNS (default ~/runs) holds the
 # training runs. A third run, stale-nobear, drops the bearing loss as well (--bearing-loss 0), so that the message

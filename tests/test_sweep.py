@@ -124,3 +124,21 @@ def test_a_bad_spec_is_a_clear_error(tmp_path, text, why):
     r = CliRunner().invoke(app, ["sweep", str(s)])
     assert r.exit_code == 2 and why in r.output, r.output
     assert not list(tmp_path.glob("x_*"))
+
+
+def test_the_repositorys_sweeps_name_the_files_the_docs_read():
+    """Every spec in sweeps/ parses, and each of its points is a results file that exists: the docs' sweeps
+    regenerate from these specs (a rerun skips them; delete a file to play its point again)."""
+    from trainer.sweep import done
+
+    root = Path(__file__).resolve().parents[1]
+    specs = sorted((root / "sweeps").glob("*.toml"))
+    assert {s.stem for s in specs} >= {"radio", "drop", "latency"}
+    cwd = os.getcwd()
+    os.chdir(root)  # the specs' paths are from the repository root
+    try:
+        for s in specs:
+            points = parse(s)
+            assert points and all(done(p) for p in points), [str(p.out) for p in points if not done(p)]
+    finally:
+        os.chdir(cwd)

@@ -125,6 +125,10 @@ def eval_(settings: dict, link: dict) -> None:
                        sizes=lambda sz: track(sz, description=f"eval {cfg.model}"))
     except ValueError as e:
         _fail(str(e))
+    except Exception as e:  # a Ray task that failed for good (a lost node, after Ray's retries): nothing written
+        if not cfg.ray:
+            raise
+        _fail(f"--ray {cfg.ray}: a task failed, nothing was written: {type(e).__name__}: {e}")
     finally:
         if pool is not None:
             pool.shutdown()
