@@ -223,6 +223,9 @@ SLOW_FIRST = (
     "test_radio.py::test_lockstep_with_radio_and_relays_plays_trainer_evals_games",  # 25
     "test_radio.py::test_agentnet_run_radio_and_its_no_positions_fallback",
     "test_secure.py::",  # one worker plays the module's launch (22) for every test of it
+    "test_cluster.py::",  # one worker: a two-node Ray cluster (5) for the module's tests (20)
+    "test_sweep.py::test_a_killed_sweep",  # 12
+    "test_sweep.py::test_a_worker_killed",  # 11
     "test_runtime_launch.py::test_kill_restart_and_join",  # 24
     "test_ros2_io.py::test_lockstep_on_ros2_plays_trainer_evals_games_with_drop",  # 18-25
     "test_foxglove.py::test_a_subscriber_sees_every_step_of_a_launch",  # 12-16
