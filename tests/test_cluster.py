@@ -88,3 +88,23 @@ def test_a_sweep_on_the_cluster_writes_the_files_of_a_local_one(cluster, tiny_re
                         for f in (tmp_path / where).glob("*.json")}
     assert len(files["ray"]) == 4 and files["ray"] == files["local"]
     assert not ray.is_initialized()
+
+
+@pytest.mark.xdist_group("ray")
+def test_train_with_dagger_on_the_cluster_gives_the_local_weights(cluster, tmp_path):
+    """`trainer train --ray`: DAgger's games play as Ray tasks (a relay through a radio, so psi's memory and the
+    radio's draws travel too); the pool and the weights equal a run without Ray, bit for bit."""
+    import torch
+
+    args = ["train", "--arch", "scan", "--hidden", "8", "--feat", "8", "--layers", "2", "--scan-dim", "4",
+            "--scan-layers", "1", "--width", "2", "--relay", "--radio", "disc:0.6-2.0", "--iters", "4", "--batch", "8",
+            "--dagger", "2", "--dagger-games", "2", "--n-max", "4", "--probe-every", "0", "--no-progress"]
+    for where, extra in (("local", []), ("ray", ["--ray", cluster.address])):
+        r = CliRunner().invoke(app, [*args, *extra, "--out", str(tmp_path / where)])
+        assert r.exit_code == 0, r.output
+    a, b = (torch.load(tmp_path / w / "ckpt.pt", weights_only=False) for w in ("local", "ray"))
+    assert a["pool"].keys() == b["pool"].keys() and len(a["pool"]) > 0
+    for n in a["pool"]:
+        assert all((x == y).all() for x, y in zip(a["pool"][n], b["pool"][n], strict=True))
+    assert all(torch.equal(a["net"][k], b["net"][k]) for k in a["net"])
+    assert not ray.is_initialized()

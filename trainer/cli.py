@@ -55,17 +55,37 @@ class TrainCommand:
                opt("resume", bool, True, "Resume from OUT/ckpt.pt if present."),
                opt("minutes", float, None, "Stop (checkpointed and exported) after this many minutes; rerun "
                    "to resume."),
-               opt("progress", bool, True, "Show a progress bar.")])
+               opt("progress", bool, True, "Show a progress bar."),
+               opt("ray", str, None, "Play DAgger's games as Ray tasks ('local': a cluster on this machine for "
+                   "this run; or a running cluster's address: auto, HOST:PORT, ray://HOST:10001); the gradient "
+                   "steps stay here, and the data and weights are those of a run without it. Needs the cluster "
+                   "extra.")])
 
-    def __call__(self, out: Path, resume: bool, minutes: float | None, progress: bool, **settings) -> None:
+    def __call__(self, out: Path, resume: bool, minutes: float | None, progress: bool, ray: str | None = None,
+                 **settings) -> None:
         from trainer.train import TrainConfig
         from trainer.train import train as run
 
         cmd = "trainer " + shlex.join(sys.argv[1:])
         try:
-            run(TrainConfig(**settings), out, resume=resume, minutes=minutes, command=cmd, show_progress=progress)
+            cfg = TrainConfig(**settings)
         except ValueError as e:
             _fail(str(e))
+        stop, module = None, None
+        if ray:
+            from trainer.cluster import connect
+
+            try:
+                module, stop = connect(None if ray == "local" else ray)
+            except (ValueError, ConnectionError, RuntimeError) as e:
+                _fail(f"--ray {ray}: {e}")
+        try:
+            run(cfg, out, resume=resume, minutes=minutes, command=cmd, show_progress=progress, ray=module)
+        except ValueError as e:
+            _fail(str(e))
+        finally:
+            if stop is not None:
+                stop()
 
 
 app.command("train", help=TRAIN_HELP)(TrainCommand())

@@ -211,27 +211,43 @@ def relay_rounds(cfg: TrainConfig, it: int, group: int, phi: np.ndarray) -> list
     return [delivered(cfg, it, group, phi, RELAY, j) for j in range(k)]
 
 
-def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray) -> int:
-    """Play closed-loop games with the current policy (through links that drop messages as comm-dropout
-    does) and keep every 4th visited state."""
+def dagger_part(net: TeamNet | dict, cfg: TrainConfig, rnd: int, n: int, part: np.ndarray, latency: float) -> list:
+    """One share of a DAgger round: games `part` of size n at one latency, played with the current policy
+    (`net`, or its state_dict on a Ray worker), every 4th visited state kept."""
+    if isinstance(net, dict):  # a Ray task: the weights came through the object store
+        torch.set_num_threads(1)
+        state, net = net, TeamNet(cfg.model_config())
+        net.load_state_dict(state)
     net.eval()
     policy = team_policy(psi_of(net), Mu(net), cfg.relay, max(cfg.width, 1))
     radio = radio_parse(cfg.radio) if cfg.radio else None
+    stale = dict(tick_ms=cfg.tick_ms, max_age=cfg.max_age) if cfg.latency_ms else {}
+    s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, part)
+    res = play(s0, policy, fov=cfg.fov, record=True, link=stale_link(cfg, latency),
+               link_seed=cfg.seed * 7919 + rnd * 100 + n, indices=part, radio=radio, width=max(cfg.width, 1), **stale)
+    return visited(res.traj, every=4, history=cfg.max_age if cfg.latency_ms else 0)
+
+
+def collect(net: TeamNet, cfg: TrainConfig, rnd: int, pool: Pool, weights: np.ndarray, ray=None) -> int:
+    """Play closed-loop games with the current policy (through links that drop messages as comm-dropout
+    does) and keep every 4th visited state. With `ray` (a connected ray module) each share is a Ray task; the
+    states join the pool in the same order, so the run is the same."""
     # With --latency-ms the games play at three latencies across its range, and keep each state's history.
     lat = sorted(set(np.linspace(*latency_range(cfg.latency_ms), 3).tolist())) if cfg.latency_ms else [0.0]
-    stale = dict(tick_ms=cfg.tick_ms, max_age=cfg.max_age) if cfg.latency_ms else {}
-    added = 0
+    shares = []
     for n in range(1, cfg.n_max + 1):
         games = np.arange(max(4, int(round(cfg.dagger_games * weights[n - 1] * cfg.n_max))))
-        for j, L in enumerate(lat):
-            part = games[j::len(lat)]
-            s0 = initial_states(n, 10_000 + cfg.seed * 100 + rnd, part)
-            res = play(s0, policy, fov=cfg.fov, record=True, link=stale_link(cfg, L),
-                       link_seed=cfg.seed * 7919 + rnd * 100 + n, indices=part, radio=radio,
-                       width=max(cfg.width, 1), **stale)
-            states = visited(res.traj, every=4, history=cfg.max_age if cfg.latency_ms else 0)
-            pool.add(*states)
-            added += len(states[0])
+        shares += [(n, games[j::len(lat)], L) for j, L in enumerate(lat)]
+    if ray is None:
+        parts = [dagger_part(net, cfg, rnd, *sh) for sh in shares]
+    else:
+        state = ray.put({k: v.detach().clone() for k, v in net.state_dict().items()})
+        task = ray.remote(num_cpus=1)(dagger_part)
+        parts = ray.get([task.remote(state, cfg, rnd, *sh) for sh in shares])
+    added = 0
+    for states in parts:
+        pool.add(*states)
+        added += len(states[0])
     net.train()
     return added
 
@@ -284,8 +300,9 @@ def probe(net: TeamNet, cfg: TrainConfig, radio: str = "") -> dict[int, float]:
 
 
 def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | None = None,
-          command: str | None = None, show_progress: bool = True) -> TeamNet:
-    """Train, checkpointing to out/ckpt.pt (resumed if present), then export to `out`."""
+          command: str | None = None, show_progress: bool = True, ray=None) -> TeamNet:
+    """Train, checkpointing to out/ckpt.pt (resumed if present), then export to `out`. `ray`: a connected ray
+    module; DAgger's games then play as Ray tasks (the same data and weights)."""
     check(cfg)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
@@ -355,7 +372,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
         done = cfg.iters
         for it in range(start, cfg.iters):
             if it in dagger_at:
-                added = collect(net, cfg, dagger_at[it], pool, weights)
+                added = collect(net, cfg, dagger_at[it], pool, weights, ray)
                 log.write(json.dumps({"it": it, "dagger_round": dagger_at[it], "added": added,
                                       "pool": len(pool)}) + "\n")
             # A step mixes `groups` sizes: one size per step makes the gradient swing between sizes.
