@@ -108,3 +108,39 @@ def test_train_with_dagger_on_the_cluster_gives_the_local_weights(cluster, tmp_p
         assert all((x == y).all() for x, y in zip(a["pool"][n], b["pool"][n], strict=True))
     assert all(torch.equal(a["net"][k], b["net"][k]) for k in a["net"])
     assert not ray.is_initialized()
+
+
+@pytest.mark.xdist_group("ray")
+def test_tune_writes_the_best_trial_as_a_model_that_loads_and_plays(cluster, tmp_path):
+    """`trainer tune` of 2 tiny trials on Ray Tune: each trains in its own folder with its own seed and is scored
+    by the probe; the best is a model folder whose manifest holds every trial; a rerun trains nothing."""
+    from agentnet.model import load_model
+
+    spec = tmp_path / "tune.toml"
+    spec.write_text(f'out = "{tmp_path / "tune"}"\n[train]\narch = "scan"\nhidden = 8\nfeat = 8\nlayers = 2\n'
+                    'scan_dim = 4\nscan_layers = 1\niters = 3\nbatch = 8\ndagger = 1\ndagger_games = 1\nn_max = 3\n'
+                    '[search]\nlr = [1e-3, 3e-3]\n[score]\nsizes = "3,4"\ngames = 2\nseed = 555\n')
+    r = CliRunner().invoke(app, ["tune", str(spec), "--ray", cluster.address])
+    assert r.exit_code == 0, r.output
+    best = tmp_path / "tune" / "best"
+    rec = json.loads((best / "manifest.json").read_text())["tune"]
+    assert [t["trial"] for t in rec["trials"]] == [0, 1] and rec["best"] in (0, 1)
+    assert [t["settings"]["seed"] for t in rec["trials"]] == [1000, 1001]  # each its own seed
+    assert [t["settings"]["lr"] for t in rec["trials"]] == [1e-3, 3e-3]
+    m = load_model(best)
+    assert m.manifest["training"]["config"]["lr"] == rec["trials"][rec["best"]]["settings"]["lr"]
+    played = CliRunner().invoke(app, ["eval", "--model", str(best), "--sizes", "3", "--games", "2"])
+    assert played.exit_code == 0, played.output
+    ckpts = {p: p.stat().st_mtime_ns for p in (tmp_path / "tune" / "trials").glob("*/ckpt.pt")}
+    assert len(ckpts) == 2
+    again = CliRunner().invoke(app, ["tune", str(spec), "--ray", cluster.address])
+    assert again.exit_code == 0, again.output
+    assert {p: p.stat().st_mtime_ns for p in ckpts} == ckpts  # finished trials are not trained again
+    assert not ray.is_initialized()
+
+
+def test_a_tune_spec_that_probes_on_a_training_seed_is_refused(tmp_path):
+    spec = tmp_path / "t.toml"
+    spec.write_text('out = "x"\n[search]\nseed = [3, 4]\n[score]\nseed = 4\n')
+    r = CliRunner().invoke(app, ["tune", str(spec), "--dry-run"])
+    assert r.exit_code == 2 and "is a trial's training seed" in r.output

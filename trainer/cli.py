@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import json
 import re
 import shlex
 import sys
@@ -212,6 +213,41 @@ def sweep(
         typer.echo("rerun the sweep to play these again:", err=True)
         for out, why in rep["failed"].items():
             typer.echo(f"  {out}: {why}", err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
+def tune(
+    spec: Path = typer.Argument(..., help="A tune spec (TOML): the trials' shared settings, the search space and "
+                                "the probe that scores them (docs/cluster.md)."),
+    ray: str | None = typer.Option(None, help="The Ray cluster's address (auto, HOST:PORT, ray://HOST:10001); "
+                                   "default: one started on this machine for this run."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="List the trials and their settings; train nothing."),
+) -> None:
+    """Trials of `trainer train` on Ray Tune, each in its own run folder with its own seed, scored by a held-out
+    probe; the best trial is written to OUT/best (a model folder whose manifest holds every trial's record).
+    A rerun resumes unfinished trials from their checkpoints and skips finished ones. Needs the cluster extra
+    with Ray Tune: pip install 'agentnet\\[cluster]'."""
+    from trainer import tune as tn
+
+    try:
+        sp = tn.parse(spec)
+    except ValueError as e:
+        _fail(str(e))
+    if dry_run:
+        for k, t in enumerate(sp["trials"]):
+            done = (sp["out"] / "trials" / f"{k:03d}" / "score.json").exists()
+            typer.echo(f"{k:3d} {'done' if done else 'todo'}  {json.dumps(t)}")
+        return
+    try:
+        rec = tn.run(spec, ray)
+    except (ValueError, ConnectionError, RuntimeError) as e:
+        _fail(str(e))
+    for t in rec["trials"]:
+        typer.echo(f"trial {t['trial']:3d}: score {t['score']:.3f}  {json.dumps(t['ratio'])}")
+    typer.echo(f"best: trial {rec['best']} -> {sp['out'] / 'best'}")
+    if rec["failed"]:
+        typer.echo(f"{len(rec['failed'])} trials failed; rerun to resume them", err=True)
         raise typer.Exit(1)
 
 
