@@ -156,17 +156,40 @@ def ros_env() -> dict[str, str]:
     return {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
+def is_ray(cmd: bytes) -> bool:
+    """A process of Ray's own (raylet, gcs_server, its Python agents and workers), from its command line."""
+    return b"/site-packages/ray/" in cmd or cmd.startswith(b"ray::") or b"default_worker.py" in cmd
+
+
+def ray_processes() -> list[str]:
+    """Ray's processes on this machine."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if is_ray(cmd):
+                out.append(cmd.replace(b"\0", b" ").decode(errors="replace")[:120])
+    return out
+
+
 def _children_agents() -> list[int]:
     """Processes started for this test process: its children (agents, routers, CLI runs), and any process
-    that still names it with --parent-pid."""
+    that still names it with --parent-pid. Not the Ray cluster of test_cluster.py, whose module fixture may
+    outlive a test of this worker: it checks that Ray leaves nothing behind itself."""
     me, out = str(os.getpid()), []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
             ppid = (d / "stat").read_text().rsplit(")", 1)[1].split()[1]
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
+            raw = (d / "cmdline").read_bytes()
         except (OSError, IndexError):
+            continue
+        cmd = raw.split(b"\0")
+        if is_ray(raw) or b"multiprocessing.resource_tracker" in raw:  # the tracker lives as long as this process
             continue
         if ppid == me or (b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1].decode() == me):
             out.append(int(d.name))
@@ -187,6 +210,13 @@ def agents_of(pid: int) -> list[int]:
     return out
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")[:200]
+    except OSError:
+        return f"{pid} (gone)"
+
+
 def _listening_inodes() -> set[str]:
     """Inodes of the TCP sockets this process listens on."""
     from agentnet.zconf import listening_sockets
@@ -204,7 +234,8 @@ def no_leaks():
     deadline = time.monotonic() + 5
     while _children_agents() and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _children_agents() == [], "agent processes left behind"
+    left = _children_agents()
+    assert left == [], f"agent processes left behind: {[_cmdline(pid) for pid in left]}"
     deadline = time.monotonic() + 5
     while _listening_inodes() - before and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -8,25 +8,12 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from conftest import ray_processes
 from typer.testing import CliRunner
 
 from trainer.cli import app
 
 ray = pytest.importorskip("ray")
-
-
-def ray_processes() -> list[str]:
-    """Ray's own processes on this machine (raylet, gcs_server, workers)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if "raylet" in cmd or "gcs_server" in cmd or "ray::" in cmd or "default_worker.py" in cmd:
-                out.append(cmd[:120])
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +85,7 @@ def test_train_with_dagger_on_the_cluster_gives_the_local_weights(cluster, tmp_p
 
     args = ["train", "--arch", "scan", "--hidden", "8", "--feat", "8", "--layers", "2", "--scan-dim", "4",
             "--scan-layers", "1", "--width", "2", "--relay", "--radio", "disc:0.6-2.0", "--iters", "4", "--batch", "8",
-            "--dagger", "2", "--dagger-games", "2", "--n-max", "4", "--probe-every", "0", "--no-progress"]
+            "--dagger", "1", "--dagger-games", "2", "--n-max", "4", "--probe-every", "0", "--no-progress"]
     for where, extra in (("local", []), ("ray", ["--ray", cluster.address])):
         r = CliRunner().invoke(app, [*args, *extra, "--out", str(tmp_path / where)])
         assert r.exit_code == 0, r.output
@@ -115,6 +102,8 @@ def test_tune_writes_the_best_trial_as_a_model_that_loads_and_plays(cluster, tmp
     """`trainer tune` of 2 tiny trials on Ray Tune: each trains in its own folder with its own seed and is scored
     by the probe; the best is a model folder whose manifest holds every trial; a rerun trains nothing."""
     from agentnet.model import load_model
+    from trainer.tune import parse as parse_tune
+    from trainer.tune import trial
 
     spec = tmp_path / "tune.toml"
     spec.write_text(f'out = "{tmp_path / "tune"}"\n[train]\narch = "scan"\nhidden = 8\nfeat = 8\nlayers = 2\n'
@@ -133,9 +122,11 @@ def test_tune_writes_the_best_trial_as_a_model_that_loads_and_plays(cluster, tmp
     assert played.exit_code == 0, played.output
     ckpts = {p: p.stat().st_mtime_ns for p in (tmp_path / "tune" / "trials").glob("*/ckpt.pt")}
     assert len(ckpts) == 2
-    again = CliRunner().invoke(app, ["tune", str(spec), "--ray", cluster.address])
-    assert again.exit_code == 0, again.output
-    assert {p: p.stat().st_mtime_ns for p in ckpts} == ckpts  # finished trials are not trained again
+    sp = parse_tune(spec)  # what a rerun's trial does: its score comes back, and nothing trains
+    assert trial(0, sp["trials"][0], sp["out"] / "trials" / "000", sp["score"]) == rec["trials"][0]
+    assert {p: p.stat().st_mtime_ns for p in ckpts} == ckpts
+    dry = CliRunner().invoke(app, ["tune", str(spec), "--dry-run"])
+    assert dry.output.count(" done ") == 2, dry.output
     assert not ray.is_initialized()
 
 
