@@ -48,7 +48,7 @@ def main() -> None:
     if bad := [v for v in variants if v not in CUTS]:
         ap.error(f"unknown variant(s) {bad}; use {', '.join(CUTS)}")
     sizes, ranges, w = parse_sizes(a.sizes), a.ranges.split(","), max(m.width, 1)
-    out = {"model": a.model, "seed": a.seed, "games": a.games, "ratio": {}}
+    out = {"model": a.model, "seed": a.seed, "games": a.games, "ratio": {}, "per_game": {}}
     print(f"| psi hears | {' | '.join(f'R = {r}, n = {n}' for r in ranges for n in sizes)} |")
     for v in variants:
         cut = CUTS[v]
@@ -61,6 +61,8 @@ def main() -> None:
             res = evaluate(team_policy(psi, m.mu, True, w), m.fov, sizes, a.games, a.seed, radio=parse(f"disc:{r}"),
                            width=w)
             cells.update({f"{r}/{x['n']}": None if x["ratio"] is None else round(x["ratio"], 4) for x in res})
+            # per game, so a variant pairs with any evaluation of the same games (trainer eval --seed --radio)
+            out["per_game"].setdefault(v, {}).update({f"{r}/{x['n']}": x["per_game"] for x in res})
         out["ratio"][v] = cells
         print(f"| {v} | {' | '.join(f'{c:.3f}' for c in cells.values())} |", flush=True)
     if a.json:

@@ -5,8 +5,9 @@
 #      heard on each side), mu learns;
 #   a: a learned relay with byte 0 the fixed angle code (--angle-byte), learned bytes 1-2, the KL toward the same
 #      network hearing everyone (--teacher-kl) and the beyond-range head (--beyond-loss).
-# Both warm-start from fov360-w1's weights of the same names and shapes (scripts/warm_start.py), so each row's
-# CPU time includes fov360-w1's (manifest: training.cpu_s_with_init).
+# Both warm-start from fov360-w1's weights before its fine-tune on larger teams (commit b5d7def, 53.8 CPU
+# minutes), of the same names and shapes (scripts/warm_start.py), so each row's CPU time includes those 53.8
+# minutes (manifest: training.cpu_s_with_init), and the relay stays within 90 minutes of one core.
 # Seeds: training 11 (states, DAgger games); held out 2026 (games, label states). Nothing is tuned: one recipe
 # per row. RUNS (default ~/runs/relay) holds the runs; one training at a time, nice 10, one thread each.
 set -euo pipefail
@@ -22,7 +23,7 @@ train() {  # run name, options
 }
 warm() {  # run name, settings
   local out=$RUNS/$1; shift
-  [ -f "$out/manifest.json" ] || .venv/bin/python scripts/warm_start.py models/fov360-w1 "$out" "$@"
+  [ -f "$out/manifest.json" ] || .venv/bin/python scripts/warm_start.py "$W1" "$out" "$@"
 }
 heldout() {  # run name, games: closed loop at n = 9, 15 and four disc ranges, then the fixable labels
   local R
@@ -31,16 +32,26 @@ heldout() {  # run name, games: closed loop at n = 9, 15 and four disc ranges, t
       --games "$2" --jobs 2 --seed 2026 --radio "disc:$R" --json "results/experiments/heldout_$1_$R.json" > /dev/null
   done
   [ -f "results/experiments/fixable_$1_2026.json" ] || nice -n 10 .venv/bin/python scripts/fixable_labels.py \
-    "$RUNS/$1" --sizes 9,15 --ranges 1.0,1.4 --states 20000 --seed 2026 --cache "$RUNS/fix" \
+    "$RUNS/$1" --sizes 9,15 --ranges 1.0,1.4 --states 5000 --seed 2026 --cache "$RUNS/fix" \
     --json "results/experiments/fixable_$1_2026.json" > "$RUNS/fixable_$1.txt"
 }
+W1=$RUNS/w1-6800  # models/fov360-w1 as of b5d7def
+if [ ! -f "$W1/manifest.json" ]; then
+  mkdir -p "$W1"
+  for f in $(git ls-tree --name-only b5d7def models/fov360-w1/); do git show "b5d7def:$f" > "$W1/$(basename "$f")"; done
+fi
 MIX="--radio disc:0.6-2.0 --n-max 15 --max-agents 432 --dagger 2 --dagger-games 8 --lr 7e-4 --seed 11 --ckpt-every 100"
-warm b-init width=3 relay=true angle_byte=true relay_items=true
-train b-items --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS/b-init" $MIX --iters 2000
-cp "$RUNS/b-items/manifest.json" results/experiments/run_b-items.json
-warm a-init width=3 relay=true angle_byte=true
-heldout b-items 200
-train a-kl --fov 360 --width 3 --relay --angle-byte --teacher-kl 1.0 --beyond-loss 0.2 --init "$RUNS/a-init" $MIX \
-  --iters 1200
-cp "$RUNS/a-kl/manifest.json" results/experiments/run_a-kl.json
-heldout a-kl "${A_GAMES:-100}"
+warm b6800-init width=3 relay=true angle_byte=true relay_items=true
+train b1000 --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS/b6800-init" $MIX --iters 1000
+cp "$RUNS/b1000/manifest.json" results/experiments/run_b1000.json
+warm a6800-init width=3 relay=true angle_byte=true
+heldout b1000 200
+# News travels? The same games with psi hearing only itself: bytes 1-2 are then the sender's own angle (the edge
+# token), so no relayed item reaches mu.
+[ -f results/experiments/relay_ablation_b1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
+  "$RUNS/b1000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
+  --json results/experiments/relay_ablation_b1000.json
+train a1000 --fov 360 --width 3 --relay --angle-byte --teacher-kl 1.0 --beyond-loss 0.2 --init "$RUNS/a6800-init" \
+  $MIX --iters 1000
+cp "$RUNS/a1000/manifest.json" results/experiments/run_a1000.json
+heldout a1000 "${A_GAMES:-200}"
