@@ -48,7 +48,7 @@ def main() -> None:
             return run_eval(cfg, link, pool=pool, jobs=2)
 
     def on_ray():
-        pool = RayPool(ray, a.model, chunks=min(a.games, 2 * a.cpus))
+        pool = RayPool(ray, a.model, chunks=min(a.games, a.cpus))
         return run_eval(cfg, link, pool=pool, jobs=pool.chunks)
 
     ways = {"jobs 1": jobs1, "jobs 2": jobs2, "ray": on_ray}

@@ -135,7 +135,7 @@ def eval_(settings: dict, link: dict) -> None:
             ray, stop = connect(None if cfg.ray == "local" else cfg.ray)
         except (ValueError, ConnectionError, RuntimeError) as e:
             _fail(f"--ray {cfg.ray}: {e}")
-        pool = RayPool(ray, cfg.model, chunks=min(cfg.games, 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)))
+        pool = RayPool(ray, cfg.model, chunks=min(cfg.games, max(int(ray.cluster_resources().get("CPU", 1)), 1)))
     elif cfg.jobs > 1:  # spawned, so a worker starts clean of this process's torch threads
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
