@@ -112,7 +112,7 @@ def test_a_worker_killed_during_a_sweep_names_the_points_to_rerun(tmp_path, tiny
 
 @pytest.mark.parametrize("text,why", [
     ('[grid]\nmodel = ["greedy"]', "needs out"),
-    ('out = "x_{n}.json"\n[grid]\nmodel = ["greedy"]', "out names 'n'"),
+    ('out = "x_{n}.json"\n[grid]\nmodel = ["greedy"]', "names 'n', which is no grid axis"),
     ('out = "x_{model}.json"\n[eval]\ngames = 0\n[grid]\nmodel = ["greedy"]', "--games"),
     ('out = "x_{model}.json"\n[eval]\nspeed = 3\n[grid]\nmodel = ["greedy"]', "unknown settings ['speed']"),
     ('out = "x_{model}.json"\n[grid]\nmodel = ["greedy", "greedy"]', "two points write"),
@@ -142,3 +142,30 @@ def test_the_repositorys_sweeps_name_the_files_the_docs_read():
             assert points and all(done(p) for p in points), [str(p.out) for p in points if not done(p)]
     finally:
         os.chdir(cwd)
+
+
+def test_a_sweep_that_trains_plays_each_points_own_model(tmp_path):
+    """With [train], the training axes of the grid make each point's model in its run folder, then the point
+    plays it as trainer eval does; a model already trained is not trained again."""
+    s = tmp_path / "w.toml"
+    s.write_text(f'out = "{tmp_path}/out/w_{{width}}.json"\nrun = "{tmp_path}/runs/w{{width}}"\n'
+                 '[train]\narch = "deepsets"\nbearing_loss = 0.0\nhidden = 8\nfeat = 8\nlayers = 2\niters = 3\n'
+                 'batch = 8\ndagger = 1\ndagger_games = 1\nn_max = 3\nseed = 3\n'
+                 '[eval]\nsizes = "3"\ngames = 2\nseed = 2026\n[grid]\nwidth = [0, 2]\n')
+    r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress"])
+    assert r.exit_code == 0 and "2 points written" in r.output, r.output
+    for w in (0, 2):
+        m = json.loads((tmp_path / "runs" / f"w{w}" / "manifest.json").read_text())
+        assert m["width"] == w and m["training"]["config"]["seed"] == 3
+        saved = json.loads((tmp_path / "out" / f"w_{w}.json").read_text())
+        assert saved["width"] == w and saved["sweep"]["train"]["width"] == w
+        assert saved["sweep"]["eval_command"].startswith("trainer train ") and " && trainer eval " in \
+            saved["sweep"]["eval_command"]
+    e = CliRunner().invoke(app, ["eval", "--model", str(tmp_path / "runs" / "w2"), "--sizes", "3", "--games", "2",
+                                 "--seed", "2026", "--json", str(tmp_path / "e.json")])
+    assert e.exit_code == 0 and results(tmp_path / "out" / "w_2.json") == results(tmp_path / "e.json")
+    ckpt = tmp_path / "runs" / "w2" / "ckpt.pt"
+    before = ckpt.stat().st_mtime_ns
+    (tmp_path / "out" / "w_2.json").unlink()  # the point plays again, its model is kept
+    r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress"])
+    assert "1 points written, 1 already done" in r.output and ckpt.stat().st_mtime_ns == before

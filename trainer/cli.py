@@ -201,7 +201,7 @@ def sweep(
         _fail(str(e))
     if dry_run:
         for p in points:
-            typer.echo(f"{'done' if sw.done(p) else 'todo'}  {p.out}  {sw.eval_command(p.settings)}")
+            typer.echo(f"{'done' if sw.done(p) else 'todo'}  {p.out}  {sw.eval_command(p.settings, p.train)}")
         return
     try:
         rep = sw.run(spec, points, jobs=jobs, ray_address=ray, progress=progress)

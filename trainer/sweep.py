@@ -42,6 +42,7 @@ EVAL = {f.name for f in fields(EvalConfig)} - {"json", "plot", "jobs", "ray", "t
 class Point:
     out: Path  # its results file
     settings: dict  # trainer eval settings (EvalConfig's and LinkSpec's fields)
+    train: dict | None = None  # with [train]: the trainer train settings of the model it plays (settings' model)
 
     def config(self) -> tuple[EvalConfig, LinkSpec]:
         ev = {k: v for k, v in self.settings.items() if k in EVAL}
@@ -61,10 +62,20 @@ def parse(path: Path) -> list[Point]:
         spec = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ValueError(f"{path}: {e}") from None
-    unknown = set(spec) - {"out", "eval", "grid", "labels", "point", "description"}
+    unknown = set(spec) - {"out", "run", "eval", "train", "grid", "labels", "point", "description"}
     if unknown:
-        raise ValueError(f"{path}: unknown keys {sorted(unknown)} (use out, eval, grid, labels, point)")
+        raise ValueError(f"{path}: unknown keys {sorted(unknown)} (use out, run, eval, train, grid, labels, point)")
     base, grid, labels = spec.get("eval", {}), spec.get("grid", {}), spec.get("labels", {})
+    train_base, trains, train_keys = spec.get("train", {}), "train" in spec, set()
+    if trains:
+        from trainer.train import TrainConfig
+
+        train_keys = {f.name for f in fields(TrainConfig)}
+        if "run" not in spec or not grid or "point" in spec:
+            raise ValueError(f"{path}: a [train] sweep needs run = \"...{{axis}}...\", the run folder of each "
+                             "point's model, and a [grid] (no [[point]])")
+        if bad := set(train_base) - train_keys:
+            raise ValueError(f"{path}: unknown train settings {sorted(bad)}")
     points = []
     if grid:
         if "out" not in spec:
@@ -80,9 +91,16 @@ def parse(path: Path) -> list[Point]:
             names = {a: labels[a][i] if a in labels else label(a, vals[a]) for a, i in zip(axes, combo, strict=True)}
             try:
                 out = spec["out"].format(**names)
+                run = spec["run"].format(**names) if trains else None
             except KeyError as e:
-                raise ValueError(f"{path}: out names {e}, which is no grid axis") from None
-            points.append(Point(Path(out), {**base, **vals}))
+                raise ValueError(f"{path}: out or run names {e}, which is no grid axis") from None
+            if trains:  # axes that are training settings train the model; the point plays the run folder
+                tv = {a: v for a, v in vals.items() if a in train_keys}
+                ev = {a: v for a, v in vals.items() if a not in train_keys}
+                points.append(Point(Path(out), {**base, **ev, "model": str(Path(run).expanduser())},
+                                    {**train_base, **tv}))
+            else:
+                points.append(Point(Path(out), {**base, **vals}))
     for extra in spec.get("point", []):
         if "out" not in extra:
             raise ValueError(f"{path}: every [[point]] needs its out file")
@@ -99,6 +117,10 @@ def parse(path: Path) -> list[Point]:
             cfg, link = p.config()
             link.validate("link")
             problems = cfg.problems(link)
+            if p.train is not None:
+                from trainer.train import TrainConfig, check
+
+                check(TrainConfig(**p.train))
         except (TypeError, ValueError) as e:
             raise ValueError(f"{path}: point {p.out}: {e}") from None
         if problems:
@@ -114,11 +136,27 @@ def done(p: Point) -> bool:
         return False
 
 
-def play(settings: dict, blob=None) -> dict:
-    """One point, in a worker: its results dict. `blob`: the model's files (trainer.cluster), on Ray."""
+def trained(folder: Path) -> bool:
+    """Whether a run folder holds a model its training finished."""
+    try:
+        t = json.loads((folder / "manifest.json").read_text())["training"]
+        return t["iters"] == t["iters_planned"]
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def play(settings: dict, blob=None, train: dict | None = None) -> dict:
+    """One point, in a worker: its results dict. `blob`: the model's files (trainer.cluster), on Ray. `train`:
+    first train the model into settings' model folder (resuming its checkpoint), unless it is trained."""
     import torch
 
     torch.set_num_threads(1)
+    if train is not None and not trained(Path(settings["model"])):
+        from trainer.train import TrainConfig
+        from trainer.train import train as run_training
+
+        run_training(TrainConfig(**train), Path(settings["model"]), resume=True, show_progress=False,
+                     command=train_command(train, settings["model"]))
     p = Point(Path("-"), settings)
     cfg, link = p.config()
     if blob is not None:
@@ -132,18 +170,31 @@ def play(settings: dict, blob=None) -> dict:
     return res
 
 
-def eval_command(settings: dict) -> str:
-    """The trainer eval command line that plays one point alone."""
-    import shlex
-
-    args = ["trainer", "eval"]
+def _args(settings: dict) -> list[str]:
+    args = []
     for k, v in settings.items():
         name = "--" + k.replace("_", "-")
         if isinstance(v, bool):
             args.append(name if v else "--no-" + name[2:])
         else:
             args += [name, str(v)]
-    return shlex.join(args)
+    return args
+
+
+def train_command(train: dict, out: str) -> str:
+    """The trainer train command line that makes a point's model."""
+    import shlex
+
+    return shlex.join(["trainer", "train", *_args(train), "--out", out])
+
+
+def eval_command(settings: dict, train: dict | None = None) -> str:
+    """The command line(s) that play one point alone: trainer train (with [train]), then trainer eval."""
+    import shlex
+
+    if train is not None:
+        return train_command(train, settings["model"]) + " && " + eval_command(settings)
+    return shlex.join(["trainer", "eval", *_args(settings)])
 
 
 def write_point(p: Point, res: dict, spec: Path) -> None:
@@ -152,7 +203,9 @@ def write_point(p: Point, res: dict, spec: Path) -> None:
 
     from sim.report import write_results
 
-    res = {**res, "sweep": {"spec": str(spec), "point": p.settings, "eval_command": eval_command(p.settings)}}
+    res = {**res, "sweep": {"spec": str(spec), "point": p.settings, "eval_command": eval_command(p.settings, p.train)}}
+    if p.train is not None:
+        res["sweep"]["train"] = p.train
     tmp = p.out.with_name(p.out.name + ".part")
     write_results(tmp, res)
     os.replace(tmp, p.out)
@@ -189,9 +242,9 @@ def run(spec: Path, points: list[Point], jobs: int = 1, ray_address: str | None 
             ray, stop = connect(None if ray_address == "local" else ray_address)
             try:
                 remote = ray.remote(num_cpus=1, max_retries=2)(play)
-                blobs = {m: ray.put(model_blob(m)) for m in {p.settings["model"] for p in todo}
-                         if Path(m).is_dir()}
-                refs = {remote.remote(p.settings, blobs.get(p.settings["model"])): p for p in todo}
+                blobs = {m: ray.put(model_blob(m)) for m in {p.settings["model"] for p in todo if p.train is None}
+                         if Path(m).is_dir()}  # a point that trains makes its model on the worker
+                refs = {remote.remote(p.settings, blobs.get(p.settings["model"]), p.train): p for p in todo}
                 pending = list(refs)
                 while pending:
                     ready, pending = ray.wait(pending, num_returns=1)
@@ -204,7 +257,7 @@ def run(spec: Path, points: list[Point], jobs: int = 1, ray_address: str | None 
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
             with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = {pool.submit(play, p.settings): p for p in todo}
+                futures = {pool.submit(play, p.settings, None, p.train): p for p in todo}
                 for f in as_completed(futures):
                     finished(futures[f], f.result)
                     bar.advance(task)
