@@ -6,7 +6,7 @@
 #   large-180: fov180-w2 with the same recipe;
 #   ft30-a:    fov360-w1, 1,200 steps, --max-agents 576: the first try, 47 CPU minutes, over the budget.
 # Candidates are compared on the tuning seed 555 (30 games at n = 30, 10 at n = 60: results/docs/tune_*.json);
-# held-out figures use seed 2026 (scripts/evaluate_shipped.sh). Resumable: training resumes from its
+# held-out figures use seed 2026 (sweeps/shipped.toml). Resumable: training resumes from its
 # checkpoint and results already written are skipped. RUNS (default ~/runs) holds the training runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,7 +31,7 @@ wait
 train ft30-a models/fov360-w1 --fov 360 --width 1 --iters 1200 --max-agents 576
 tune ft30-a
 # Held out (seed 2026): large-180 at n = 9 and 15 (200 games), 30 (50) and 60 (20); large-360 is shipped as
-# models/fov360-w1, and scripts/evaluate_shipped.sh evaluates it.
+# models/fov360-w1, and sweeps/shipped.toml evaluates it.
 E() { local out=results/experiments/large-180_$1.json; shift; [ -f "$out" ] || .venv/bin/trainer eval --model "$RUNS/large-180" \
   "$@" --seed 2026 --json "$out" > /dev/null; }
 E 30 --sizes 30 --games 50 &
