@@ -135,3 +135,34 @@ def test_a_tune_spec_that_probes_on_a_training_seed_is_refused(tmp_path):
     spec.write_text('out = "x"\n[search]\nseed = [3, 4]\n[score]\nseed = 4\n')
     r = CliRunner().invoke(app, ["tune", str(spec), "--dry-run"])
     assert r.exit_code == 2 and "is a trial's training seed" in r.output
+
+
+@pytest.mark.xdist_group("ray")
+def test_a_sweep_on_the_cluster_killed_after_two_points_reruns_only_the_rest(cluster, tiny_relay, tmp_path):
+    """The driver of a 4-point sweep on the cluster is SIGKILLed once 2 points are written; the rerun (on the
+    cluster again) writes the others and leaves the first ones as they were."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    s = tmp_path / "k.toml"
+    s.write_text(f'out = "{out}/p_{{model}}_{{radio}}.json"\n[eval]\nsizes = "4,5"\ngames = 10\nseed = 7\n[grid]\n'
+                 f'model = ["flood", "{tiny_relay}"]\nradio = ["disc:0.8", "disc:1.6"]\n')
+    p = subprocess.Popen([sys.executable, "-m", "trainer.cli", "sweep", str(s), "--no-progress", "--ray",
+                          cluster.address], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(list(out.glob("*.json")) if out.exists() else []) < 2 and p.poll() is None \
+            and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    before = {f: f.read_bytes() for f in out.glob("*.json")}
+    assert 2 <= len(before) < 4, "the kill came after every point"
+    r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress", "--ray", cluster.address])
+    assert r.exit_code == 0, r.output
+    assert f"{4 - len(before)} points written, {len(before)} already done, 0 failed" in r.output
+    assert all(f.read_bytes() == b for f, b in before.items())
+    assert not ray.is_initialized()
