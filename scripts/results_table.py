@@ -540,7 +540,7 @@ TABLES = [
                 fmt=".2f")),
     Table("runtime-drop", "agentnet launch scenarios/drop-sweep.toml: captures, measured drop and bytes per message.",
           Custom(runtime_drop)),
-    Table("width", "sweeps/width-scan.toml, width-scan-w0.toml and width.toml: captures / expert at n = 3 / 6 / 9 by width.",
+    Table("width", "sweeps/width-scan*.toml and width.toml: captures / expert at n = 3 / 6 / 9 by width.",
           Sweep(("network, fov",), [Line((f"{net}, {fov}°",), f"{pre}fov{fov}_w{{p}}")
                                     for net, pre in (("scan", "width_scan_"), ("Deep-Sets", "width_"))
                                     for fov in (360, 180)], _widths, fmt=".2f")),

@@ -133,7 +133,8 @@ def test_the_repositorys_sweeps_name_the_files_the_docs_read():
 
     root = Path(__file__).resolve().parents[1]
     specs = sorted((root / "sweeps").glob("*.toml"))
-    assert {s.stem for s in specs} >= {"radio", "drop", "latency", "width", "width-scan", "width-scan-w0", "shipped"}
+    assert {s.stem for s in specs} >= {"radio", "drop", "latency", "width", "width-scan", "width-scan-w0", "shipped",
+                                       "relay-recipes", "relay-tune-shipped", "relay-twins", "relay-ft-heldout"}
     cwd = os.getcwd()
     os.chdir(root)  # the specs' paths are from the repository root
     try:
@@ -151,7 +152,7 @@ def test_a_sweep_that_trains_plays_each_points_own_model(tmp_path):
     s.write_text(f'out = "{tmp_path}/out/w_{{width}}.json"\nrun = "{tmp_path}/runs/w{{width}}"\n'
                  '[train]\narch = "deepsets"\nbearing_loss = 0.0\nhidden = 8\nfeat = 8\nlayers = 2\niters = 3\n'
                  'batch = 8\ndagger = 1\ndagger_games = 1\nn_max = 3\nseed = 3\n'
-                 '[eval]\nsizes = "3"\ngames = 2\nseed = 2026\n[grid]\nwidth = [0, 2]\n')
+                 '[train.grid]\nwidth = [0, 2]\n[eval]\nsizes = "3"\ngames = 2\nseed = 2026\n')
     r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress"])
     assert r.exit_code == 0 and "2 points written" in r.output, r.output
     for w in (0, 2):
@@ -169,3 +170,23 @@ def test_a_sweep_that_trains_plays_each_points_own_model(tmp_path):
     (tmp_path / "out" / "w_2.json").unlink()  # the point plays again, its model is kept
     r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress"])
     assert "1 points written, 1 already done" in r.output and ckpt.stat().st_mtime_ns == before
+
+
+def test_train_recipes_and_eval_axes_make_the_points_they_name(tmp_path):
+    """[[train.grid.recipe]] tables are recipes (several training settings, named); [grid] axes are evaluation
+    axes, so a recipe's training radio and the point's radio stay apart; points of one run folder share a model."""
+    s = tmp_path / "r.toml"
+    s.write_text(f'out = "{tmp_path}/t_{{recipe}}_{{radio}}.json"\nrun = "{tmp_path}/{{recipe}}"\n'
+                 '[train]\nfov = 360\nwidth = 2\nrelay = true\n'
+                 '[[train.grid.recipe]]\nname = "a"\nradio = "disc:0.5-2.0"\nn_max = 12\n'
+                 '[[train.grid.recipe]]\nname = "b"\nradio = "disc:0.3-2.0"\niters = 7\n'
+                 '[eval]\nseed = 555\n[grid]\nradio = ["disc:2.0", "disc:0.7"]\n[labels]\nradio = ["2.0", "0.7"]\n')
+    points = {p.out.name: p for p in parse(s)}
+    assert sorted(points) == ["t_a_0.7.json", "t_a_2.0.json", "t_b_0.7.json", "t_b_2.0.json"]
+    a = points["t_a_0.7.json"]
+    assert a.train == {"fov": 360, "width": 2, "relay": True, "radio": "disc:0.5-2.0", "n_max": 12}
+    assert a.settings == {"seed": 555, "radio": "disc:0.7", "model": str(tmp_path / "a")}
+    assert points["t_b_2.0.json"].train["iters"] == 7 and "n_max" not in points["t_b_2.0.json"].train
+    s.write_text(s.read_text().replace('n_max = 12', 'n_max = 12\nspeed = 1'))
+    with pytest.raises(ValueError, match="unknown train settings"):
+        parse(s)

@@ -18,6 +18,11 @@ A spec:
     out = "results/docs/radio_greedy.json"
     model = "greedy"
 
+A sweep that trains adds `run = "~/runs/x_{width}"`, a `[train]` table (trainer train's settings) and
+`[train.grid]` axes (or `[[train.grid.recipe]]` tables, each several settings with a `name`): each run folder's
+model is trained once (resumed, or kept when trained), then its points play it; `manifest = "...json"` copies
+each trained model's manifest. `[grid]` axes stay evaluation axes.
+
 Keys are trainer eval's options with '_' for '-' (max_age, latency_ms, ...), link options included. Points run
 in local worker processes (--jobs) or as Ray tasks (--ray), one task per point; each plays its games in one
 process, so its results are those of `trainer eval --jobs 1` with the same settings.
@@ -35,6 +40,7 @@ from sim.link import LinkSpec
 from trainer.settings import EvalConfig
 
 LINK = {f.name for f in fields(LinkSpec)}
+MANIFESTS: dict[str, Path] = {}  # run folder -> where its training manifest is copied (a spec's `manifest`)
 EVAL = {f.name for f in fields(EvalConfig)} - {"json", "plot", "jobs", "ray", "threads"}
 
 
@@ -50,6 +56,8 @@ class Point:
 
 
 def label(axis: str, value) -> str:
+    if isinstance(value, dict):  # a [train.grid] recipe: several settings, named
+        return str(value["name"])
     if axis == "model" and isinstance(value, str) and "/" in value:
         return Path(value).name
     return str(value)
@@ -62,43 +70,62 @@ def parse(path: Path) -> list[Point]:
         spec = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ValueError(f"{path}: {e}") from None
-    unknown = set(spec) - {"out", "run", "eval", "train", "grid", "labels", "point", "description"}
+    unknown = set(spec) - {"out", "run", "manifest", "eval", "train", "grid", "labels", "point", "description"}
     if unknown:
-        raise ValueError(f"{path}: unknown keys {sorted(unknown)} (use out, run, eval, train, grid, labels, point)")
-    base, grid, labels = spec.get("eval", {}), spec.get("grid", {}), spec.get("labels", {})
-    train_base, trains, train_keys = spec.get("train", {}), "train" in spec, set()
+        raise ValueError(f"{path}: unknown keys {sorted(unknown)} (use out, run, manifest, eval, train, grid, labels, "
+                         "point)")
+    base, grid, labels = spec.get("eval", {}), dict(spec.get("grid", {})), spec.get("labels", {})
+    train_base, trains, train_keys = dict(spec.get("train", {})), "train" in spec, set()
+    train_grid = train_base.pop("grid", {})  # [train.grid]: the axes that train a model each
     if trains:
         from trainer.train import TrainConfig
 
         train_keys = {f.name for f in fields(TrainConfig)}
-        if "run" not in spec or not grid or "point" in spec:
+        if "run" not in spec or "point" in spec:
             raise ValueError(f"{path}: a [train] sweep needs run = \"...{{axis}}...\", the run folder of each "
-                             "point's model, and a [grid] (no [[point]])")
-        if bad := set(train_base) - train_keys:
+                             "model (points that name the same folder play one model), and no [[point]]")
+        recipes = {a for a, vs in train_grid.items() if isinstance(vs, list) and vs and isinstance(vs[0], dict)}
+        for a in recipes:
+            if not all(isinstance(v, dict) and "name" in v for v in train_grid[a]):
+                raise ValueError(f"{path}: train.grid.{a}: every recipe is a table with a name")
+        named = set(train_base) | (set(train_grid) - recipes) | {k for a in recipes for v in train_grid[a]
+                                                                 for k in v if k != "name"}
+        if bad := named - train_keys:
             raise ValueError(f"{path}: unknown train settings {sorted(bad)}")
+        if both := set(train_grid) & set(grid):
+            raise ValueError(f"{path}: {sorted(both)} both in [train.grid] and [grid]")
+    axes_all = {**train_grid, **grid}
     points = []
-    if grid:
+    if axes_all:
         if "out" not in spec:
             raise ValueError(f"{path}: a [grid] needs out = \"...{{axis}}...json\", the file of each point")
-        for axis, values in grid.items():
+        for axis, values in axes_all.items():
             if not isinstance(values, list) or not values:
                 raise ValueError(f"{path}: grid.{axis} must be a non-empty list")
             if axis in labels and len(labels[axis]) != len(values):
                 raise ValueError(f"{path}: labels.{axis} has {len(labels[axis])} labels for {len(values)} values")
-        axes = list(grid)
-        for combo in itertools.product(*(range(len(grid[a])) for a in axes)):
-            vals = {a: grid[a][i] for a, i in zip(axes, combo, strict=True)}
+        axes = list(axes_all)
+        runs: dict[str, dict] = {}
+        for combo in itertools.product(*(range(len(axes_all[a])) for a in axes)):
+            vals = {a: axes_all[a][i] for a, i in zip(axes, combo, strict=True)}
             names = {a: labels[a][i] if a in labels else label(a, vals[a]) for a, i in zip(axes, combo, strict=True)}
             try:
                 out = spec["out"].format(**names)
                 run = spec["run"].format(**names) if trains else None
             except KeyError as e:
                 raise ValueError(f"{path}: out or run names {e}, which is no grid axis") from None
-            if trains:  # axes that are training settings train the model; the point plays the run folder
-                tv = {a: v for a, v in vals.items() if a in train_keys}
-                ev = {a: v for a, v in vals.items() if a not in train_keys}
-                points.append(Point(Path(out), {**base, **ev, "model": str(Path(run).expanduser())},
-                                    {**train_base, **tv}))
+            if trains:  # the [train.grid] axes train the model; the point plays its run folder
+                tv = dict(train_base)
+                for a, v in vals.items():
+                    if a in train_grid:  # a table is a recipe: its settings (but its name)
+                        tv.update({k: x for k, x in v.items() if k != "name"} if isinstance(v, dict) else {a: v})
+                folder = str(Path(run).expanduser())
+                if "manifest" in spec:
+                    MANIFESTS[folder] = Path(spec["manifest"].format(**names))
+                if runs.setdefault(folder, tv) != tv:
+                    raise ValueError(f"{path}: two trainings would write {folder}; name their axes in run")
+                points.append(Point(Path(out), {**base, **{a: v for a, v in vals.items() if a in grid},
+                                                "model": folder}, tv))
             else:
                 points.append(Point(Path(out), {**base, **vals}))
     for extra in spec.get("point", []):
@@ -145,6 +172,27 @@ def trained(folder: Path) -> bool:
         return False
 
 
+def keep_manifest(folder: str) -> None:
+    """Copy a trained model's manifest where the spec's `manifest` says (the docs read training records there)."""
+    import shutil
+
+    if folder in MANIFESTS and (Path(folder) / "manifest.json").exists():  # on Ray: if the driver sees the folder
+        MANIFESTS[folder].parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(folder) / "manifest.json", MANIFESTS[folder])
+
+
+def train_model(train: dict, folder: str) -> None:
+    """Train one point's model into its run folder (resuming its checkpoint)."""
+    import torch
+
+    from trainer.train import TrainConfig
+    from trainer.train import train as run_training
+
+    torch.set_num_threads(1)
+    run_training(TrainConfig(**train), Path(folder), resume=True, show_progress=False,
+                 command=train_command(train, folder))
+
+
 def play(settings: dict, blob=None, train: dict | None = None) -> dict:
     """One point, in a worker: its results dict. `blob`: the model's files (trainer.cluster), on Ray. `train`:
     first train the model into settings' model folder (resuming its checkpoint), unless it is trained."""
@@ -152,11 +200,7 @@ def play(settings: dict, blob=None, train: dict | None = None) -> dict:
 
     torch.set_num_threads(1)
     if train is not None and not trained(Path(settings["model"])):
-        from trainer.train import TrainConfig
-        from trainer.train import train as run_training
-
-        run_training(TrainConfig(**train), Path(settings["model"]), resume=True, show_progress=False,
-                     command=train_command(train, settings["model"]))
+        train_model(train, settings["model"])
     p = Point(Path("-"), settings)
     cfg, link = p.config()
     if blob is not None:
@@ -234,13 +278,39 @@ def run(spec: Path, points: list[Point], jobs: int = 1, ray_address: str | None 
         if on_done is not None:
             on_done(p)
 
+    models = {p.settings["model"]: p.train for p in todo  # the run folders still to train, each once
+              if p.train is not None and not trained(Path(p.settings["model"]))}
+
+    def trainings_failed(folder_errors: dict) -> list[Point]:
+        """Points whose model could not be trained: failed, the others go on."""
+        left = []
+        for p in todo:
+            why = folder_errors.get(p.settings.get("model")) if p.train is not None else None
+            if why is None:
+                left.append(p)
+            else:
+                report["failed"][str(p.out)] = f"training {p.settings['model']}: {why}"
+        return left
+
     with Progress(disable=not progress, transient=False) as bar:
-        task = bar.add_task(f"sweep {spec}", total=len(todo))
+        task = bar.add_task(f"sweep {spec}", total=len(todo) + len(models))
         if ray_address is not None:
             from trainer.cluster import connect, model_blob
 
             ray, stop = connect(None if ray_address == "local" else ray_address)
             try:
+                if models:  # each model once, before the points that play it
+                    trainer_task = ray.remote(num_cpus=1, max_retries=2)(train_model)
+                    refs = {trainer_task.remote(t, f): f for f, t in models.items()}
+                    errors = {}
+                    for r in refs:
+                        try:
+                            ray.get(r)
+                            keep_manifest(refs[r])
+                        except Exception as e:
+                            errors[refs[r]] = f"{type(e).__name__}: {e}"
+                        bar.advance(task)
+                    todo[:] = trainings_failed(errors)
                 remote = ray.remote(num_cpus=1, max_retries=2)(play)
                 blobs = {m: ray.put(model_blob(m)) for m in {p.settings["model"] for p in todo if p.train is None}
                          if Path(m).is_dir()}  # a point that trains makes its model on the worker
@@ -257,6 +327,17 @@ def run(spec: Path, points: list[Point], jobs: int = 1, ray_address: str | None 
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
             with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                if models:  # each model once, before the points that play it
+                    trainings = {pool.submit(train_model, t, f): f for f, t in models.items()}
+                    errors = {}
+                    for f in as_completed(trainings):
+                        try:
+                            f.result()
+                            keep_manifest(trainings[f])
+                        except Exception as e:
+                            errors[trainings[f]] = f"{type(e).__name__}: {e}"
+                        bar.advance(task)
+                    todo[:] = trainings_failed(errors)
                 futures = {pool.submit(play, p.settings, None, p.train): p for p in todo}
                 for f in as_completed(futures):
                     finished(futures[f], f.result)
