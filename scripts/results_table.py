@@ -573,7 +573,7 @@ TABLES = [
                                                 ("stale_stale", "stale: 0-200 ms latency"),
                                                 ("stale_stale-nobear", "stale, no bearing loss")],
                      ("0", "100", "200"))),
-    Table("large-recipe", "scripts/large_training.sh: captures / expert at n = 30 and 60 on the tuning seed.",
+    Table("large-recipe", "sweeps/large-tune.toml: captures / expert at n = 30 and 60 on the tuning seed.",
           Sweep(("fov360-w1's first weights",), [Line((what,), f"tune_{name}_{{p}}") for name, what in LARGE_RECIPE],
                 [Point(str(n), f"n = {n} ({{games[tune_fov360-w1-n9_{n}]}} games)", (n,)) for n in (30, 60)])),
     Table("relay-recipe", "Relay recipes: captures / expert at n = 9 / 15 under a disc radio, tuning seed.",

@@ -134,7 +134,8 @@ def test_the_repositorys_sweeps_name_the_files_the_docs_read():
     root = Path(__file__).resolve().parents[1]
     specs = sorted((root / "sweeps").glob("*.toml"))
     assert {s.stem for s in specs} >= {"radio", "drop", "latency", "width", "width-scan", "width-scan-w0", "shipped",
-                                       "relay-recipes", "relay-tune-shipped", "relay-twins", "relay-ft-heldout"}
+                                       "relay-recipes", "relay-tune-shipped", "relay-twins", "relay-ft-heldout",
+                                       "large-tune", "large-180"}
     cwd = os.getcwd()
     os.chdir(root)  # the specs' paths are from the repository root
     try:

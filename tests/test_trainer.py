@@ -384,7 +384,7 @@ def test_bad_train_config(tmp_path):
 
 def test_defaults_are_the_shipped_recipe():
     """TrainConfig's defaults, so `trainer train --fov 360 --width 1`, are what models/fov360-w1 was first trained
-    with (it was then fine-tuned on larger teams, --init: scripts/large_training.sh)."""
+    with (it was then fine-tuned on larger teams, --init: sweeps/large-tune.toml)."""
     manifest = json.loads((REPO / "models" / "fov360-w1" / "manifest.json").read_text())
     run = manifest["training"]
     while "init" in run:

@@ -63,6 +63,14 @@ def label(axis: str, value) -> str:
     return str(value)
 
 
+def _merged(vals: dict) -> dict:
+    """A point's axis values as settings: a table ([[grid.NAME]]: several settings, named) gives its settings."""
+    out = {}
+    for a, v in vals.items():
+        out.update({k: x for k, x in v.items() if k != "name"} if isinstance(v, dict) else {a: v})
+    return out
+
+
 def parse(path: Path) -> list[Point]:
     """A spec file -> its points, every one checked as trainer eval checks its options (ValueError naming the
     spec and the point)."""
@@ -124,10 +132,10 @@ def parse(path: Path) -> list[Point]:
                     MANIFESTS[folder] = Path(spec["manifest"].format(**names))
                 if runs.setdefault(folder, tv) != tv:
                     raise ValueError(f"{path}: two trainings would write {folder}; name their axes in run")
-                points.append(Point(Path(out), {**base, **{a: v for a, v in vals.items() if a in grid},
+                points.append(Point(Path(out), {**base, **_merged({a: v for a, v in vals.items() if a in grid}),
                                                 "model": folder}, tv))
             else:
-                points.append(Point(Path(out), {**base, **vals}))
+                points.append(Point(Path(out), {**base, **_merged(vals)}))
     for extra in spec.get("point", []):
         if "out" not in extra:
             raise ValueError(f"{path}: every [[point]] needs its out file")
