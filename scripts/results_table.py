@@ -544,7 +544,7 @@ TABLES = [
           Sweep(("network, fov",), [Line((f"{net}, {fov}°",), f"{pre}fov{fov}_w{{p}}")
                                     for net, pre in (("scan", "width_scan_"), ("Deep-Sets", "width_"))
                                     for fov in (360, 180)], _widths, fmt=".2f")),
-    Table("ablation", "scripts/ablation.sh: each variant adds one ingredient to the one before.",
+    Table("ablation", "sweeps/ablation.toml: each variant adds one ingredient to the one before.",
           Sweep(("variant (360°, w = 1, 3,000 steps, cumulative)",),
                 [Line((f"{name}: {what}",), f"ablation_{name}") for name, what in ABLATION], FOUR)),
     Table("variants", "Longer, deeper, bigger batches, larger training teams: captures / expert.",
@@ -568,7 +568,7 @@ TABLES = [
     Table("latency", "trainer eval --latency-ms L --tick-ms 20 --max-age 10: captures / expert by latency.",
           by_latency("model", [(f"latency_{m}", m) for m in ("fov360-w1", "fov180-w2")],
                      ("0", "20", "40", "60", "100", "140", "200"))),
-    Table("stale", "scripts/stale_training.sh: the stale-trained fine-tune against its twin, by latency.",
+    Table("stale", "sweeps/stale.toml: the stale-trained fine-tune against its twin, by latency.",
           by_latency("fine-tune of fov360-w1", [("stale_twin", "twin: fresh messages"),
                                                 ("stale_stale", "stale: 0-200 ms latency"),
                                                 ("stale_stale-nobear", "stale, no bearing loss")],

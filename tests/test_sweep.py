@@ -135,7 +135,7 @@ def test_the_repositorys_sweeps_name_the_files_the_docs_read():
     specs = sorted((root / "sweeps").glob("*.toml"))
     assert {s.stem for s in specs} >= {"radio", "drop", "latency", "width", "width-scan", "width-scan-w0", "shipped",
                                        "relay-recipes", "relay-tune-shipped", "relay-twins", "relay-ft-heldout",
-                                       "large-tune", "large-180"}
+                                       "large-tune", "large-180", "ablation", "stale"}
     cwd = os.getcwd()
     os.chdir(root)  # the specs' paths are from the repository root
     try:
