@@ -63,6 +63,12 @@ def label(axis: str, value) -> str:
     return str(value)
 
 
+def _expand(settings: dict) -> dict:
+    """A model folder given as ~/... is the user's."""
+    m = settings.get("model")
+    return {**settings, "model": str(Path(m).expanduser())} if isinstance(m, str) and m.startswith("~") else settings
+
+
 def _merged(vals: dict) -> dict:
     """A point's axis values as settings: a table ([[grid.NAME]]: several settings, named) gives its settings."""
     out = {}
@@ -135,11 +141,11 @@ def parse(path: Path) -> list[Point]:
                 points.append(Point(Path(out), {**base, **_merged({a: v for a, v in vals.items() if a in grid}),
                                                 "model": folder}, tv))
             else:
-                points.append(Point(Path(out), {**base, **_merged(vals)}))
+                points.append(Point(Path(out), _expand({**base, **_merged(vals)})))
     for extra in spec.get("point", []):
         if "out" not in extra:
             raise ValueError(f"{path}: every [[point]] needs its out file")
-        points.append(Point(Path(extra["out"]), {**base, **{k: v for k, v in extra.items() if k != "out"}}))
+        points.append(Point(Path(extra["out"]), _expand({**base, **{k: v for k, v in extra.items() if k != "out"}})))
     seen = set()
     for p in points:
         if p.out in seen:
