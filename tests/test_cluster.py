@@ -62,22 +62,6 @@ def test_an_unreachable_address_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.xdist_group("ray")
-def test_a_sweep_on_the_cluster_writes_the_files_of_a_local_one(cluster, tiny_relay, tmp_path):
-    """Points as Ray tasks (the model's files sent through the object store) write what local workers write."""
-    files = {}
-    for where, args in (("local", []), ("ray", ["--ray", cluster.address])):
-        s = tmp_path / f"{where}.toml"
-        s.write_text(f'out = "{tmp_path}/{where}/p_{{model}}_{{radio}}.json"\n[eval]\nsizes = "3"\ngames = 3\n'
-                     f'seed = 7\n[grid]\nmodel = ["{tiny_relay}", "flood"]\nradio = ["disc:0.8", "disc:1.6"]\n')
-        r = CliRunner().invoke(app, ["sweep", str(s), "--no-progress", *args])
-        assert r.exit_code == 0 and "4 points written" in r.output, r.output
-        files[where] = {f.name: {k: v for k, v in json.loads(f.read_text()).items() if k not in ("provenance", "sweep")}
-                        for f in (tmp_path / where).glob("*.json")}
-    assert len(files["ray"]) == 4 and files["ray"] == files["local"]
-    assert not ray.is_initialized()
-
-
-@pytest.mark.xdist_group("ray")
 def test_train_with_dagger_on_the_cluster_gives_the_local_weights(cluster, tmp_path):
     """`trainer train --ray`: DAgger's games play as Ray tasks (a relay through a radio, so psi's memory and the
     radio's draws travel too); the pool and the weights equal a run without Ray, bit for bit."""
@@ -140,7 +124,7 @@ def test_a_tune_spec_that_probes_on_a_training_seed_is_refused(tmp_path):
 @pytest.mark.xdist_group("ray")
 def test_a_sweep_on_the_cluster_killed_after_two_points_reruns_only_the_rest(cluster, tiny_relay, tmp_path):
     """The driver of a 4-point sweep on the cluster is SIGKILLed once 2 points are written; the rerun (on the
-    cluster again) writes the others and leaves the first ones as they were."""
+    cluster again) writes the others and leaves the first ones as they were; the files are a local sweep's."""
     import os
     import signal
     import subprocess
@@ -165,4 +149,15 @@ def test_a_sweep_on_the_cluster_killed_after_two_points_reruns_only_the_rest(clu
     assert r.exit_code == 0, r.output
     assert f"{4 - len(before)} points written, {len(before)} already done, 0 failed" in r.output
     assert all(f.read_bytes() == b for f, b in before.items())
+    # Points as Ray tasks (the model's files sent through the object store) write what local workers write.
+    local = tmp_path / "local.toml"
+    local.write_text(s.read_text().replace(str(out), str(tmp_path / "local")))
+    r = CliRunner().invoke(app, ["sweep", str(local), "--no-progress"])
+    assert r.exit_code == 0 and "4 points written" in r.output, r.output
+
+    def contents(folder):
+        return {f.name: {k: v for k, v in json.loads(f.read_text()).items() if k not in ("provenance", "sweep")}
+                for f in folder.glob("*.json")}
+
+    assert len(contents(out)) == 4 and contents(out) == contents(tmp_path / "local")
     assert not ray.is_initialized()
