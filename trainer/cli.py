@@ -77,7 +77,7 @@ class TrainCommand:
             from trainer.cluster import connect
 
             try:
-                module, stop = connect(None if ray == "local" else ray)
+                module, stop = connect(ray)
             except (ValueError, ConnectionError, RuntimeError) as e:
                 _fail(f"--ray {ray}: {e}")
         try:
@@ -132,7 +132,7 @@ def eval_(settings: dict, link: dict) -> None:
         from trainer.cluster import RayPool, connect
 
         try:
-            ray, stop = connect(None if cfg.ray == "local" else cfg.ray)
+            ray, stop = connect(cfg.ray)
         except (ValueError, ConnectionError, RuntimeError) as e:
             _fail(f"--ray {cfg.ray}: {e}")
         pool = RayPool(ray, cfg.model, chunks=min(cfg.games, max(int(ray.cluster_resources().get("CPU", 1)), 1)))

@@ -30,7 +30,7 @@ def ray_module():
 
 
 def connect(address: str | None, num_cpus: int | None = None):
-    """Join the cluster at `address` ("auto", "host:port", "ray://host:10001"), or with None start a local one
+    """Join the cluster at `address` ("auto", "host:port", "ray://host:10001"), or with None or "local" start one
     for this run (`num_cpus`: default all cores), its session folder in a temp folder of its own.
     Returns (ray, stop): call stop() when done (it leaves a joined cluster running, and removes a local one
     with its folder)."""
@@ -38,7 +38,7 @@ def connect(address: str | None, num_cpus: int | None = None):
     if ray.is_initialized():
         return ray, lambda: None
     quiet = dict(log_to_driver=False, configure_logging=False)
-    if address is None:
+    if address in (None, "local"):
         tmp = tempfile.mkdtemp(prefix="ray-")
         # address="local": never attach to a stale cluster recorded in Ray's temp folder (a plain init() can)
         ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), object_store_memory=200 * 2**20,
@@ -77,9 +77,6 @@ def model_blob(folder: str) -> dict:
     return {"hash": h.hexdigest(), "files": files}
 
 
-_LOADED: dict[str, tuple] = {}  # a worker process's policies, by hash
-
-
 def unpacked(blob: dict) -> str:
     """A model blob as a folder in this worker's temp folder (written once per hash): its path."""
     key = blob["hash"]
@@ -95,28 +92,15 @@ def unpacked(blob: dict) -> str:
     return str(folder)
 
 
-def _policy(policy) -> tuple:
-    """A baseline name, or a model blob, loaded once per worker process."""
-    from trainer.evaluate import load_policy
-
-    key = policy if isinstance(policy, str) else policy["hash"]
-    if key not in _LOADED:
-        _LOADED[key] = load_policy(policy if isinstance(policy, str) else unpacked(policy))
-    return _LOADED[key]
-
-
 def play_chunk(policy, n: int, seed: int, idx: np.ndarray, fov: int, link, radio, tick_ms, max_age: int) -> tuple:
-    """One task: the policy's and the expert's captures on games idx of size n, and the node that played them."""
+    """One task: the policy's and the expert's captures on games idx of size n (trainer.evaluate's worker share,
+    the policy a baseline name or a model blob), and the node that played them."""
     import ray
-    import torch
 
-    from sim.rollout import rollout
+    from trainer.evaluate import _play_part
 
-    torch.set_num_threads(1)
-    pol, width = _policy(policy)
-    mine = rollout(n, seed, indices=idx, policy=pol, fov=fov, link=link, radio=radio, width=width, tick_ms=tick_ms,
-                   max_age=max_age).captures
-    expert = rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
+    name = policy if isinstance(policy, str) else unpacked(policy)
+    mine, expert = _play_part(name, n, seed, idx, fov, link, radio, tick_ms, max_age)
     return mine, expert, ray.get_runtime_context().get_node_id()
 
 

@@ -311,7 +311,7 @@ def run(spec: Path, points: list[Point], jobs: int = 1, ray_address: str | None 
         if ray_address is not None:
             from trainer.cluster import connect, model_blob
 
-            ray, stop = connect(None if ray_address == "local" else ray_address)
+            ray, stop = connect(ray_address)
             try:
                 if models:  # each model once, before the points that play it
                     trainer_task = ray.remote(num_cpus=1, max_retries=2)(train_model)

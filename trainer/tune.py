@@ -130,7 +130,7 @@ def run(spec_path: Path, ray_address: str | None = None) -> dict:
     spec = parse(spec_path)
     out, trials, score = spec["out"], spec["trials"], spec["score"]
     (out / "trials").mkdir(parents=True, exist_ok=True)
-    ray, stop = connect(None if ray_address in (None, "local") else ray_address)
+    ray, stop = connect(ray_address)
     try:
         from ray import tune
 
