@@ -41,6 +41,11 @@ ZMode = Annotated[str | None, typer.Option("--zenoh-mode", help="peer (default),
 Multicast = Annotated[bool | None, typer.Option("--multicast/--no-multicast", help="multicast scouting "
                                                "(default: on, zenoh's default)", rich_help_panel="Zenoh")]
 LogLevel = Annotated[str, typer.Option("--log-level", help="debug, info, warning or error")]
+Backend = Annotated[str | None, typer.Option(
+    "--backend",
+    help="what runs psi and mu: compiled (AOTInductor, built for this machine at first use and cached; needs a C++ "
+         "compiler and policy.pt2 in the model folder), torchscript, or auto: compiled where it can run, else "
+         "TorchScript  [default: AGENTNET_BACKEND, else auto]")]
 
 # The link emulation options: one per sim.link.LinkSpec field, its default, help and limits declared there.
 LINK_PANEL = "Link emulation"
@@ -181,7 +186,11 @@ def run(
     io: Io = "zenoh", ros_prefix: RosPrefix = "/robot_{id}", frame: Frame = "world", unit_m: UnitM = 1.0,
     input_timeout_ms: InputTimeout = 500.0, ros_qos: RosQos = "reliable",
     connect: Connect = None, listen: Listen = None, zenoh_config: ZConfig = None, zenoh_mode: ZMode = None,
-    multicast: Multicast = None, log_level: LogLevel = "info",
+    multicast: Multicast = None, log_level: LogLevel = "info", backend: Backend = None,
+    team_size: Annotated[int | None, typer.Option("--team-size", min=1, help="the team's size, if known: a compiled "
+                                                  "backend readies its programs for it before joining, and plays "
+                                                  "every call on that size's program, as `trainer eval` does")]
+    = None,
 ) -> None:
     """One defender's daemon: observation in, message out, teammates' messages in, action out.
 
@@ -215,7 +224,9 @@ def run(
     from agentnet.model import ModelError, load_model
 
     try:
-        m = load_model(model)
+        m = load_model(model, backend=backend)
+        if team_size:
+            m.prepare(team_size)
     except ModelError as e:
         _fail(str(e))
     try:
@@ -332,7 +343,8 @@ def _progress_bar():
 
 def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: Path | None, record: bool,
             log_level: str, secure: Path | None = None, games: int | None = None, radio: str | None = None,
-            bags: Path | None = None, link: dict | None = None, live: dict | None = None, ros=None) -> dict:
+            bags: Path | None = None, link: dict | None = None, live: dict | None = None, ros=None,
+            backend: str | None = None) -> dict:
     from agentnet.launcher import Interrupted, launch
     from agentnet.model import ModelError
     from agentnet.scenario import ScenarioError, load
@@ -360,7 +372,7 @@ def _launch(scenario: Path, model: str | None, zopts, monitor: list[str], logs: 
     try:
         with bar:
             return launch(sc, zopts, monitor, logs, record=record, log_level=log_level, progress=cb,
-                          on_start=started, secure=secure, bags=bags, live=live, ros=ros)
+                          on_start=started, secure=secure, bags=bags, live=live, ros=ros, backend=backend)
     except (ModelError, ValueError) as e:
         _fail(str(e))
     except Interrupted as e:
@@ -400,7 +412,7 @@ def launch(
     foxglove: Foxglove = None,
     link: dict | None = None,
     io: Io = "zenoh", ros_prefix: RosPrefix = "/robot_{id}", frame: Frame = "world", unit_m: UnitM = 1.0,
-    input_timeout_ms: InputTimeout = 500.0,
+    input_timeout_ms: InputTimeout = 500.0, backend: Backend = None,
 ) -> None:
     """Run a scenario: the simulator plus its agent processes, links and timed faults, then the report.
 
@@ -414,7 +426,7 @@ def launch(
     zopts = _zopts(connect, None, zenoh_config, None, None)
     ros = _ros(io, ros_prefix, frame, unit_m, input_timeout_ms, radio=radio)
     rep = _launch(scenario, model, zopts, list(listen or []), logs, traj is not None, log_level, secure, radio=radio,
-                  bags=record, link=link, live=_live(ros2, foxglove), ros=ros)
+                  bags=record, link=link, live=_live(ros2, foxglove), ros=ros, backend=backend)
     if traj is not None:
         import numpy as np
 

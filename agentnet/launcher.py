@@ -253,7 +253,7 @@ def tail(path: Path, lines: int = 5) -> str:
 def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] | None = None,
            logs: Path | None = None, record: bool = False, log_level: str = "info", progress=None,
            on_start=None, secure: Path | None = None, bags: Path | None = None, on_listen=None,
-           live: dict | None = None, ros=None) -> dict:
+           live: dict | None = None, ros=None, backend: str | None = None) -> dict:
     """Run a scenario to the end and return its report: the results dict of docs/design.md, section 7 (one per
     sweep point under "sweep"). `monitor`: extra endpoints the router listens on, for outside sessions.
     `on_start(team, logs)` is called once the router is up, after `on_listen(endpoints)`: the endpoints the router
@@ -264,11 +264,14 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     for each point of a sweep.
     `live`: the simulator's live views, SimConfig fields: {"ros2": True} (ROS 2 topics), {"foxglove": PORT}.
     `ros`: an agentnet.ros_io.RosSpec: robot I/O on ROS 2, the simulator standing in for the robots and every agent
-    on `--io ros2` with these topics (docs/ros2.md)."""
+    on `--io ros2` with these topics (docs/ros2.md).
+    `backend`: what runs psi and mu in the agents (agentnet.model.load_model; None: its default). A compiled
+    backend's programs for the team's size are built here, before any agent starts, and the agents load them."""
     from agentnet.simulator import SimConfig, SimService
 
     zopts = zopts or ZenohOptions()
-    model = load_model(sc.model)  # a missing or broken model fails here, before anything starts
+    model = load_model(sc.model, backend=backend)  # a missing or broken model fails here, before anything starts
+    model.prepare(sc.n)
     if bags is not None:
         prepare_bags(Path(bags), one=sc.sweep_field is None)
     fov = sc.fov or model.fov
@@ -294,6 +297,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
     agent_args = [] if ros is None else ["--io", "ros2", "--ros-prefix", ros.prefix, "--frame", ros.frame, "--unit-m",
                                          repr(ros.unit_m), "--input-timeout-ms", repr(ros.input_timeout_ms),
                                          "--ros-qos", ros.qos]
+    agent_args += ["--backend", model.backend, "--team-size", str(sc.n)]  # what the launcher found works here
     procs = AgentProcs(sc.model, team, None, logs, log_level, sc.processes, agent_conf, agent_args)
     faults = _Faults(sc, procs)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -365,6 +369,7 @@ def launch(sc: Scenario, zopts: ZenohOptions | None = None, monitor: list[str] |
                                                     "runs": runs}
     report["scenario"] = sc.to_dict()
     report["team"] = team
+    report["backend"] = model.backend
     report["secure"] = secure is not None
     report["logs"] = str(logs)
     report["wall_s"] = round(time.monotonic() - t0, 2)

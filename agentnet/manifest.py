@@ -28,6 +28,9 @@ FIELDS = {
     "actions": "mu's output: index_to_action (mu's logit index -> action) and the meaning of each action",
     "message": "how a message value is coded in a byte",
     "network": "the network's settings (trainer.model.Config), to rebuild it",
+    "programs": "the torch.export programs of psi and mu beside the TorchScript files (absent: none): their file, "
+                "the torch that exported them, and mu's buckets (a scan's mu is one program per bucket of S "
+                "intruder and S message slots, 'mu_S'; null: one program 'mu' of any shape)",
 }
 REQUIRED = ("format_version", "width", "bits", "fov")
 
@@ -74,4 +77,11 @@ def check(manifest) -> list[str]:
         out.append(f"fov must be {' or '.join(map(str, FOVS))}, got {manifest['fov']!r}")
     if not isinstance(manifest.get("relay", False), bool):
         out.append(f"relay must be true or false, got {manifest['relay']!r}")
+    if "programs" in manifest:
+        p = manifest["programs"]
+        b = p.get("mu", {}).get("buckets", "?") if isinstance(p, dict) and isinstance(p.get("mu"), dict) else "?"
+        if not (isinstance(p, dict) and isinstance(p.get("file"), str) and "/" not in p["file"]
+                and (b is None or (isinstance(b, list) and b and all(isinstance(x, int) and x > 0 for x in b)))):
+            out.append(f"programs must name a file in the folder and mu's buckets (positive integers, or null), "
+                       f"got {p!r}")
     return out

@@ -8,6 +8,8 @@ fails before it starts, not mid-game.
 from __future__ import annotations
 
 import json
+import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,12 +22,23 @@ class ModelError(ValueError):
     """A model folder that cannot be used."""
 
 
+log = logging.getLogger("agentnet.model")
+
+
 @dataclass
 class Model:
     path: Path
-    psi: torch.jit.ScriptModule
+    psi: torch.jit.ScriptModule  # or the compiled backend's psi and mu (agentnet.compiled.Policy), called alike
     mu: torch.jit.ScriptModule
     manifest: dict
+    backend: str = "torchscript"  # what runs psi and mu: torchscript or compiled
+    policy: object = None  # the compiled backend's Policy
+
+    def prepare(self, n: int) -> None:
+        """Ready psi and mu for teams of up to n now (the compiled backend compiles or loads its programs), so
+        that no game waits on it."""
+        if self.policy is not None:
+            self.policy.prepare(n)
 
     @property
     def width(self) -> int:
@@ -41,8 +54,20 @@ class Model:
         return bool(self.manifest.get("relay", False))
 
 
-def load_model(path: str | Path, width: int | None = None) -> Model:
-    """Load and validate `path`. `width`, if given, must match the manifest."""
+def default_backend() -> str:
+    """AGENTNET_BACKEND, else auto: the compiled backend where it can run, else TorchScript."""
+    return os.environ.get("AGENTNET_BACKEND", "auto")
+
+
+def load_model(path: str | Path, width: int | None = None, backend: str | None = None) -> Model:
+    """Load and validate `path`. `width`, if given, must match the manifest. `backend`: torchscript, compiled
+    (an error where it cannot run) or auto (compiled where it can, else TorchScript, said once); None:
+    default_backend()."""
+    from agentnet.compiled import BACKENDS
+
+    backend = backend or default_backend()
+    if backend not in BACKENDS:
+        raise ModelError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
     path = Path(path)
     if not path.is_dir():
         raise ModelError(f"model folder {path} does not exist (expected psi.pt, mu.pt, manifest.json)")
@@ -84,4 +109,23 @@ def load_model(path: str | Path, width: int | None = None) -> Model:
         raise
     except Exception as e:
         raise ModelError(f"{path}: psi/mu do not follow the export contract: {e}") from None
-    return Model(path, mods["psi"], mods["mu"], manifest)
+    model = Model(path, mods["psi"], mods["mu"], manifest)
+    return with_backend(model, backend) if backend != "torchscript" else model
+
+
+_SAID: set[str] = set()  # the fallbacks already said, once per reason and process
+
+
+def with_backend(model: Model, backend: str) -> Model:
+    """`model` on the compiled backend where it can run there; with auto, else as it is (TorchScript)."""
+    from agentnet.compiled import Policy, compiler, why_not
+
+    if why := why_not(model.path, model.manifest):
+        if backend == "compiled":
+            raise ModelError(f"{model.path} cannot run on the compiled backend: {why}")
+        if why not in _SAID:
+            _SAID.add(why)
+            log.warning("%s runs TorchScript: %s", model.path, why)
+        return model
+    policy = Policy(model.path, model.manifest, model.psi, model.mu, compiler())
+    return Model(model.path, policy.psi, policy.mu, model.manifest, "compiled", policy)

@@ -16,6 +16,10 @@ import pytest
 # per process busy-waits against the other worker's on 2 cores (test_manifest_records_the_probes on a busy
 # machine: 29 s of wall time with 2 threads, 11 s with 1). Set before torch loads; a caller's setting wins.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# TorchScript, and no policy.pt2 in the models the tests export: compiling a model's programs takes a minute and
+# exporting them 5-30 s, for every model the suite trains. tests/test_compiled.py builds and checks them.
+os.environ.setdefault("AGENTNET_BACKEND", "torchscript")
+os.environ.setdefault("AGENTNET_EXPORT_PROGRAMS", "0")
 
 # The repository: tests read models/ and docs/ through it, whatever folder pytest runs from.
 REPO = Path(__file__).resolve().parents[1]

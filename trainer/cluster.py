@@ -92,7 +92,8 @@ def unpacked(blob: dict) -> str:
     return str(folder)
 
 
-def play_chunk(policy, n: int, seed: int, idx: np.ndarray, fov: int, link, radio, tick_ms, max_age: int) -> tuple:
+def play_chunk(policy, n: int, seed: int, idx: np.ndarray, fov: int, link, radio, tick_ms, max_age: int,
+               backend: str | None = None) -> tuple:
     """One task: the policy's and the expert's captures on games idx of size n (trainer.evaluate's worker share,
     the policy a baseline name or a model blob), and the node that played them."""
     import ray
@@ -100,7 +101,7 @@ def play_chunk(policy, n: int, seed: int, idx: np.ndarray, fov: int, link, radio
     from trainer.evaluate import _play_part
 
     name = policy if isinstance(policy, str) else unpacked(policy)
-    mine, expert = _play_part(name, n, seed, idx, fov, link, radio, tick_ms, max_age)
+    mine, expert = _play_part(name, n, seed, idx, fov, link, radio, tick_ms, max_age, backend)
     return mine, expert, ray.get_runtime_context().get_node_id()
 
 
@@ -118,8 +119,8 @@ class RayPool:
         self.task = ray.remote(num_cpus=1)(play_chunk)
         self.nodes: dict[str, int] = {}
 
-    def submit(self, fn, name, n, seed, idx, fov, link, radio, tick_ms, max_age):
-        ref = self.task.remote(self.policy, n, seed, idx, fov, link, radio, tick_ms, max_age)
+    def submit(self, fn, name, n, seed, idx, fov, link, radio, tick_ms, max_age, backend=None):
+        ref = self.task.remote(self.policy, n, seed, idx, fov, link, radio, tick_ms, max_age, backend)
         pool = self
 
         class Result:

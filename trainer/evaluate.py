@@ -117,27 +117,30 @@ def baseline_policy(name: str):
     raise ValueError(f"unknown policy {name!r}; use a model folder or one of {', '.join(BASELINES)}")
 
 
-def load_policy(name: str) -> tuple[Callable | str, int]:
-    """A model folder or a baseline name -> (team policy, message width for the radio's frames)."""
+def load_policy(name: str, backend: str | None = None, n: int | None = None) -> tuple[Callable | str, int]:
+    """A model folder or a baseline name -> (team policy, message width for the radio's frames). `backend`: what
+    runs psi and mu (agentnet.model.load_model); `n`: ready it for teams of n (compiled programs)."""
     if name in BASELINES:
         return baseline_policy(name), 1
     from agentnet.model import load_model
 
-    m = load_model(name)
+    m = load_model(name, backend=backend)
+    if n is not None:
+        m.prepare(n)
     w = max(m.width, 1)
     return team_policy(m.psi, m.mu, m.relay, w), w
 
 
-_LOADED: dict[str, tuple] = {}  # a worker process's policies, loaded once
+_LOADED: dict[tuple, tuple] = {}  # a worker process's policies, loaded once per backend and team size
 
 
 def _play_part(name: str, n: int, seed: int, idx: np.ndarray, fov: int, link, radio, tick_ms=None,
-               max_age: int = 0) -> tuple:
+               max_age: int = 0, backend: str | None = None) -> tuple:
     """A worker's share of one size: the policy's and the expert's captures on games idx."""
     torch.set_num_threads(1)
-    if name not in _LOADED:
-        _LOADED[name] = load_policy(name)
-    policy, width = _LOADED[name]
+    if (name, backend, n) not in _LOADED:
+        _LOADED[(name, backend, n)] = load_policy(name, backend, n)
+    policy, width = _LOADED[(name, backend, n)]
     pol = rollout(n, seed, indices=idx, policy=policy, fov=fov, link=link, radio=radio, width=width, tick_ms=tick_ms,
                   max_age=max_age).captures
     return pol, rollout(n, seed, indices=idx, policy="expert", fov=fov).captures
@@ -145,20 +148,20 @@ def _play_part(name: str, n: int, seed: int, idx: np.ndarray, fov: int, link, ra
 
 def evaluate(policy, fov: int, sizes: list[int], games: int, seed: int, progress=None,
              link: LinkSpec | None = None, radio: RadioSpec | None = None, width: int = 1, pool=None,
-             jobs: int = 1, tick_ms: float | None = None, max_age: int = 0) -> list[dict]:
+             jobs: int = 1, tick_ms: float | None = None, max_age: int = 0, backend: str | None = None) -> list[dict]:
     """Per size: the policy's and the expert's captures on the same games; the policy's messages go
     through `link` and `radio` (sim.link, sim.radio, seeded by `seed`; the radio's frames hold `width`
     bytes), the expert's need none. With `tick_ms`, the link's delays count in ticks and each agent reads the
     freshest message of each teammate up to `max_age` steps old (sim.rollout.play). With `pool` (a
     concurrent.futures executor of k = `jobs` workers), `policy` is
     a model folder or a baseline name, and game i % k goes to worker i % k: every draw depends on the game
-    index alone, so the games are those of one process."""
+    index alone, so the games are those of one process; the workers load it on `backend`."""
     out = []
     for n in sizes:
         idx = np.arange(games)
         if pool is not None:
             k = jobs
-            parts = [pool.submit(_play_part, policy, n, seed, idx[j::k], fov, link, radio, tick_ms, max_age)
+            parts = [pool.submit(_play_part, policy, n, seed, idx[j::k], fov, link, radio, tick_ms, max_age, backend)
                      for j in range(k)]
             pol, exp = np.zeros(games, np.int64), np.zeros(games, np.int64)
             for j, f in enumerate(parts):
@@ -184,23 +187,26 @@ def run_eval(cfg, link: LinkSpec, pool=None, jobs: int = 1, sizes=None) -> dict:
     stale, max_age = cfg.stale(link), cfg.age(link)
     sz = parse_sizes(cfg.sizes)
     radio_spec = radio_parse(cfg.radio) if cfg.radio else None
+    backend = None
     if cfg.model in BASELINES:
         width, comm, f, w = None, None, cfg.fov or 360, 1
         policy = baseline_policy(cfg.model)
     else:
         from agentnet.model import load_model
 
-        m = load_model(cfg.model)
+        m = load_model(cfg.model, backend=cfg.backend)
         f = cfg.fov or m.fov
-        width, comm = m.width, m.manifest.get("comm_dropout")
+        width, comm, backend = m.width, m.manifest.get("comm_dropout"), m.backend
         w = max(m.width, 1)
         policy = team_policy(m.psi, m.mu, m.relay, w)
-    if pool is not None:
-        policy = cfg.model  # the workers load it themselves
     rows = []
     for n in (sizes or list)(sz):
-        rows += evaluate(policy, f, [n], cfg.games, cfg.seed, link=link, radio=radio_spec, width=w, pool=pool,
-                         jobs=jobs, tick_ms=cfg.tick_ms if stale else None, max_age=max_age)
-    return {"model": cfg.model, "fov": f, "width": width, "comm_dropout": comm, "drop": link.drop, "seed": cfg.seed,
+        if backend is not None:
+            m.prepare(n)  # compiled: its programs for n are built (or loaded) here, once, not in the workers
+        rows += evaluate(cfg.model if pool is not None else policy, f, [n], cfg.games, cfg.seed, link=link,
+                         radio=radio_spec, width=w, pool=pool, jobs=jobs, tick_ms=cfg.tick_ms if stale else None,
+                         max_age=max_age, backend=backend)
+    return {"model": cfg.model, "backend": backend, "fov": f, "width": width, "comm_dropout": comm, "drop": link.drop,
+            "seed": cfg.seed,
             "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
             "tick_ms": cfg.tick_ms if stale else None, "max_age": max_age, "results": rows}

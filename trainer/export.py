@@ -8,12 +8,19 @@
 own code (TeamNet.psi, TeamNet.mu) on its own modules; mu steps the scan's GRU by hand for a few agents
 (FewGRU), the same numbers in less time. The scripted files carry their own code, so loading them needs
 torch alone (see agentnet's loader). load_shipped() rebuilds the team network from such a folder.
+
+Beside them, policy.pt2 holds the same psi and mu as torch.export programs (export_programs), which
+agentnet.compiled compiles with AOTInductor for the machine it runs on. A program has fixed shapes but for
+the agents per call K: psi takes any number of intruders and messages; the scan's mu loops over its items, so
+it is exported once per bucket of S intruder and S message slots (BUCKETS), each slot beyond the call's
+masked, and steps its GRU over every slot (FixedGRU): zero items leave a bias-free GRU's state at exactly zero.
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -23,6 +30,7 @@ from agentnet.manifest import build
 from trainer.model import BiGRU, Config, TeamNet, bearing_order
 
 FEW = 64  # agents per call up to which FewGRU steps by hand; above, nn.GRU is faster
+BUCKETS = (8, 16, 32)  # policy.pt2's scan mu programs: up to S intruders seen and S messages heard
 
 
 def gru_weights(gru: nn.GRU) -> list[torch.Tensor]:
@@ -88,6 +96,57 @@ class FewGRU(nn.Module):
         return torch.cat([hs[0], hs[1]], -1)
 
 
+class FixedGRU(nn.Module):
+    """BiGRU for torch.export: both layers over every slot (a loop of fixed length, which export unrolls), the
+    three recurrent gates in one matrix product a step, and the last layer read at the agent. The padded
+    slots are zeros in front of the bearing order, where they leave every state at zero."""
+
+    def __init__(self, core: BiGRU):
+        super().__init__()
+        self.grus = core.grus
+        self.steps = [fused_weights(g) for g in core.grus]
+
+    def forward(self, me: torch.Tensor, x: torch.Tensor, b: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        h, on, at = bearing_order(me, x, b, ok)  # (K, T, d), (K, T, 1), (K,)
+        for wi, wh in self.steps[:-1]:
+            hs = fused_steps(torch.stack([h, torch.flip(h, [1])]), wi, wh)  # (2, K, T, d)
+            h = torch.cat([hs[0], torch.flip(hs[1], [1])], -1) * on
+        T = h.shape[1]
+        j = torch.arange(T, device=x.device).unsqueeze(0)
+        idx = torch.stack([at.unsqueeze(1) - (T - 1) + j, at.unsqueeze(1) + (T - 1) - j])  # (2, K, T): to the agent
+        valid = ((idx >= 0) & (idx < T)).unsqueeze(-1).to(h.dtype)
+        seqs = torch.gather(h.unsqueeze(0).expand(2, -1, -1, -1), 2,
+                            idx.clamp(0, T - 1).unsqueeze(-1).expand(-1, -1, -1, h.shape[-1])) * valid
+        hs = fused_steps(seqs, *self.steps[-1], every=False)  # (2, K, d)
+        return torch.cat([hs[0], hs[1]], -1)
+
+
+def fused_weights(gru: nn.GRU) -> list[torch.Tensor]:
+    """A bias-free bidirectional layer's weights for fused_steps: input (2, in, 3d), recurrent (2, d, 3d)."""
+    wi = torch.stack([gru.weight_ih_l0, gru.weight_ih_l0_reverse]).detach()  # (2, 3d, in)
+    wh = torch.stack([gru.weight_hh_l0, gru.weight_hh_l0_reverse]).detach()  # (2, 3d, d)
+    return [wi.transpose(1, 2).contiguous(), wh.transpose(1, 2).contiguous()]
+
+
+def fused_steps(xs: torch.Tensor, wi: torch.Tensor, wh: torch.Tensor, every: bool = True) -> torch.Tensor:
+    """gru_steps with one recurrent product a step (nn.GRU's own form: r gates W_hn h): xs (2, K, T, in) ->
+    every state (2, K, T, d), or (every=False) the last (2, K, d)."""
+    _, K, T, i = xs.shape
+    d = wh.shape[1]
+    gi = torch.bmm(xs.reshape(2, K * T, i), wi).reshape(2, K, T, 3 * d)
+    h = xs.new_zeros(2, K, d)
+    out: list[torch.Tensor] = []
+    for t in range(T):
+        gh = torch.bmm(h, wh)  # (2, K, 3d)
+        g = gi[:, :, t]
+        rz = torch.sigmoid(g[..., : 2 * d] + gh[..., : 2 * d])
+        n = torch.tanh(g[..., 2 * d:] + rz[..., :d] * gh[..., 2 * d:])
+        h = torch.lerp(n, h, rz[..., d:])
+        if every:
+            out.append(h)
+    return torch.stack(out, 2) if every else h
+
+
 def part(mod: nn.Module, drop: tuple[str, ...] = (), **swap: nn.Module) -> nn.Module:
     """A shallow copy of `mod` (the same tensors) without the children `drop` and with `swap`'s in place
     of theirs: psi.pt and mu.pt each hold only what they run."""
@@ -143,9 +202,56 @@ class Mu(nn.Module):
         return self.net.mu(own, intr, intr_mask, msgs.float() / 255.0, msg_mask)  # LEVELS
 
 
-def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Path:
-    """Write psi.pt, mu.pt and manifest.json into `out`. `extra` lands in the manifest
-    (training command, seed, evaluation figures)."""
+class ExportMu(Mu):
+    """mu for torch.export: TeamNet.mu with the scan's core as FixedGRU."""
+
+    def __init__(self, net: TeamNet):
+        nn.Module.__init__(self)
+        fixed = {"scan": part(net.scan, core=FixedGRU(net.scan.core))} if hasattr(net, "scan") else {}
+        self.net = part(net, drop=("tau", "sigma_r"), **fixed)
+
+
+def _example(net: TeamNet, S: int) -> tuple[torch.Tensor, ...]:
+    """psi/mu inputs of 2 agents with S intruder and S message slots (2, not 1: export would fix a size of 1)."""
+    w = max(net.width, 1)
+    J = S if net.width else 1  # a width-0 mu reads one empty message per agent
+    return (torch.tensor([[1.0, 0.0], [0.0, 1.0]]), torch.zeros(2, S, 2), torch.ones(2, S, dtype=torch.bool),
+            torch.zeros(2, J, w if net.width else 0, dtype=torch.uint8), torch.ones(2, J, dtype=torch.bool))
+
+
+def export_programs(net: TeamNet, out: Path, buckets: tuple[int, ...] = BUCKETS) -> dict:
+    """Write policy.pt2: psi and mu as torch.export programs (the scan's mu once per bucket, "mu_8", ...;
+    Deep-Sets' as "mu"). Returns the manifest's "programs" entry. `net` is frozen (export_model's copy)."""
+    from torch.export import Dim
+    from torch.export.pt2_archive._package import package_pt2
+
+    K, M = Dim("K", min=1, max=1 << 16), Dim("M", min=1, max=4096)
+    dyn = [{0: K}, {0: K, 1: M}, {0: K, 1: M}]
+    J = {0: K, 1: Dim("J", min=1, max=4096)} if net.width else {0: K}
+    psi_dyn = dyn + [J, J] if net.cfg.relay else dyn
+    ex = _example(net, 2)
+    programs = {"psi": torch.export.export(psi_of(net), ex[: len(psi_dyn)], dynamic_shapes=psi_dyn, strict=False)}
+    if hasattr(net, "scan"):  # a loop over the items: one program per bucket
+        for S in buckets:
+            programs[f"mu_{S}"] = torch.export.export(ExportMu(net), _example(net, S), strict=False,
+                                                      dynamic_shapes=[{0: K}] * 5)
+        mu = {"buckets": sorted(buckets)}
+    else:
+        programs["mu"] = torch.export.export(ExportMu(net), ex, dynamic_shapes=dyn + [J, J], strict=False)
+        mu = {"buckets": None}
+    for ep in programs.values():  # where each node came from in this code: a third of the file, of no use to a reader
+        for node in ep.graph.nodes:
+            for k in ("stack_trace", "nn_module_stack", "source_fn_stack", "from_node", "torch_fn"):
+                node.meta.pop(k, None)
+    package_pt2(out / "policy.pt2", exported_programs=programs)
+    return {"file": "policy.pt2", "torch": torch.__version__, "psi": "psi", "mu": mu}
+
+
+def export_model(net: TeamNet, out: str | Path, extra: dict | None = None,
+                 programs: bool | None = None, buckets: tuple[int, ...] = BUCKETS) -> Path:
+    """Write psi.pt, mu.pt, policy.pt2 and manifest.json into `out`. `extra` lands in the manifest (training
+    command, seed, evaluation figures). `programs`: whether to write policy.pt2 (None: unless the environment
+    sets AGENTNET_EXPORT_PROGRAMS=0)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     net = copy.deepcopy(net).cpu().eval()
@@ -153,6 +259,13 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None) -> Pa
         p.requires_grad_(False)
     torch.jit.script(psi_of(net)).save(str(out / "psi.pt"))
     torch.jit.script(Mu(net)).save(str(out / "mu.pt"))
+    extra = dict(extra or {})
+    if programs is None:  # the test suite sets it off: 20-30 s of export per model it trains
+        programs = os.environ.get("AGENTNET_EXPORT_PROGRAMS", "1") != "0"
+    if programs:
+        extra["programs"] = export_programs(net, out, buckets)
+    else:
+        (out / "policy.pt2").unlink(missing_ok=True)
     cfg: Config = net.cfg
     manifest = build(cfg.arch, cfg.width, cfg.fov, cfg.comm_dropout, cfg.relay, cfg.to_dict(), extra)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
