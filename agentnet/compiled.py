@@ -150,10 +150,14 @@ class Policy:
         self.fell_back = False
 
     def program(self, name: str):
+        """The compiled program `name`, as a function of its tensors -> its one output."""
         if name not in self.loaded:
             from torch._inductor import aoti_load_package
 
-            self.loaded[name] = aoti_load_package(str(compile_program(self.pt2, name, self.cxx)))
+            run = aoti_load_package(str(compile_program(self.pt2, name, self.cxx))).loader.run
+            # Its runner itself: the package's __call__ parses its input and output specs on every call, about
+            # 80 us of a 300-us mu at 15 v 15.
+            self.loaded[name] = lambda *x, run=run: run(list(x))[0]
         return self.loaded[name]
 
     def bucket(self, size: int) -> int | None:
