@@ -183,3 +183,27 @@ def test_lockstep_on_the_compiled_backend_plays_trainer_evals_games(built, tmp_p
     got = np.load(traj)
     for k in ("phi", "d_alive", "p", "i_alive"):
         np.testing.assert_array_equal(got[k], ref.traj[k])
+
+
+def test_trainer_export_adds_policy_pt2_to_a_folder(tmp_path):
+    """`trainer export DIR --buckets 4` writes policy.pt2 beside psi.pt and mu.pt (left byte for byte) and lists it
+    in the manifest; a bad --buckets is refused before anything is written."""
+    from trainer.export import export_model
+    from trainer.model import Config, TeamNet
+
+    torch.manual_seed(1)
+    net = TeamNet(Config(width=1, hidden=8, feat=8, layers=2, scan_dim=4, scan_layers=2))
+    folder = export_model(net, tmp_path / "m", programs=False)
+    before = {f: (folder / f).read_bytes() for f in ("psi.pt", "mu.pt")}
+    assert "programs" not in json.loads((folder / "manifest.json").read_text())
+    trainer = [sys.executable, "-m", "trainer.cli", "export", str(folder)]
+    bad = subprocess.run(trainer + ["--buckets", "4,x"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--buckets must be positive integers" in bad.stderr
+    assert not (folder / "policy.pt2").exists()
+    r = subprocess.run(trainer + ["--buckets", "4"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["programs"]["file"] == "policy.pt2" and manifest["programs"]["mu"] == {"buckets": [4]}
+    assert manifest["programs"]["torch"] == torch.__version__
+    assert {f: (folder / f).read_bytes() for f in ("psi.pt", "mu.pt")} == before
+    assert compiled.why_not(folder, manifest) is None  # this host can compile it

@@ -8,6 +8,7 @@ import re
 import shlex
 import sys
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -124,7 +125,7 @@ def eval_(settings: dict, link: dict) -> None:
         from agentnet.model import load_model
 
         try:
-            load_model(cfg.model)
+            load_model(cfg.model, backend=cfg.backend)
         except ValueError as e:
             _fail(str(e))
     pool, stop = None, None
@@ -165,7 +166,8 @@ def eval_(settings: dict, link: dict) -> None:
     if stale:
         where += f", latency {latency_ms:g}+-{jitter_ms:g} ms at {tick_ms:g} ms ticks, max age {max_age}"
     t = Table("n", "expert", "policy", "ratio",
-              title=f"{model} (fov {f}, drop {drop}{where}, seed {seed}, {games} games)")
+              title=f"{model} ({res['backend'] + ', ' if res['backend'] else ''}fov {f}, drop {drop}{where}, "
+                    f"seed {seed}, {games} games)")
     for r in rows:
         ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"  # None: the expert captured nothing (sim.report)
         t.add_row(str(r["n"]), f"{r['expert_captures']:.2f}", f"{r['policy_captures']:.2f}", ratio)
@@ -178,6 +180,31 @@ def eval_(settings: dict, link: dict) -> None:
         from trainer.figures import plot_sizes
 
         plot_sizes([res], plot)
+
+
+@app.command()
+def export(
+    model: Annotated[Path, typer.Argument(help="an exported model folder (psi.pt, mu.pt, manifest.json)")],
+    buckets: Annotated[str, typer.Option(help="a scan's mu programs: up to S intruders and S messages each, "
+                                         "a list S1,S2,...; larger calls run TorchScript")] = "9,15,30",
+) -> None:
+    """Add policy.pt2 to a model folder: its psi and mu as torch.export programs, from the weights in psi.pt and
+    mu.pt (left as they are), listed in its manifest. The compiled backend builds them for each machine at first
+    use (--backend on trainer eval and agentnet run/launch). `trainer train` writes it already."""
+    from agentnet.model import ModelError, load_model
+    from trainer.export import add_programs
+
+    try:
+        load_model(model, backend="torchscript")
+        sizes = tuple(sorted({int(b) for b in buckets.split(",")}))
+        if not sizes or min(sizes) < 1:
+            raise ValueError
+    except ModelError as e:
+        _fail(str(e))
+    except ValueError:
+        _fail(f"--buckets must be positive integers, e.g. 9,15,30; got {buckets!r}")
+    entry = add_programs(model, sizes)
+    typer.echo(f"{model / entry['file']}: psi, mu buckets {entry['mu']['buckets']}")
 
 
 @app.command()

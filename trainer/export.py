@@ -30,7 +30,7 @@ from agentnet.manifest import build
 from trainer.model import BiGRU, Config, TeamNet, bearing_order
 
 FEW = 64  # agents per call up to which FewGRU steps by hand; above, nn.GRU is faster
-BUCKETS = (8, 16, 32)  # policy.pt2's scan mu programs: up to S intruders seen and S messages heard
+BUCKETS = (9, 15, 30)  # policy.pt2's scan mu programs: up to S intruders seen and S messages heard (team sizes)
 
 
 def gru_weights(gru: nn.GRU) -> list[torch.Tensor]:
@@ -220,7 +220,7 @@ def _example(net: TeamNet, S: int) -> tuple[torch.Tensor, ...]:
 
 
 def export_programs(net: TeamNet, out: Path, buckets: tuple[int, ...] = BUCKETS) -> dict:
-    """Write policy.pt2: psi and mu as torch.export programs (the scan's mu once per bucket, "mu_8", ...;
+    """Write policy.pt2: psi and mu as torch.export programs (the scan's mu once per bucket, "mu_9", ...;
     Deep-Sets' as "mu"). Returns the manifest's "programs" entry. `net` is frozen (export_model's copy)."""
     from torch.export import Dim
     from torch.export.pt2_archive._package import package_pt2
@@ -270,6 +270,22 @@ def export_model(net: TeamNet, out: str | Path, extra: dict | None = None,
     manifest = build(cfg.arch, cfg.width, cfg.fov, cfg.comm_dropout, cfg.relay, cfg.to_dict(), extra)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return out
+
+
+def add_programs(folder: str | Path, buckets: tuple[int, ...] = BUCKETS) -> dict:
+    """Write policy.pt2 into an exported folder, from the weights in its psi.pt and mu.pt, and list it in its
+    manifest; psi.pt, mu.pt and the manifest's other fields stay as they are. Returns the "programs" entry."""
+    folder = Path(folder)
+    net = load_shipped(folder)
+    for p in net.parameters():
+        p.requires_grad_(False)
+    entry = export_programs(net, folder, buckets)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["programs"] = entry
+    tmp = folder / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(folder / "manifest.json")
+    return entry
 
 
 def load_shipped(folder: str | Path) -> TeamNet:
