@@ -19,7 +19,7 @@ def summary(res: dict) -> str:
     """Captures per game (expert vs team), speed and link statistics of one run."""
     r = res["results"][0]
     lines = [f"team {res.get('team')}: n={r['n']}, {r['games']} games, seed {res['seed']}, {res.get('mode')}, "
-             f"model {res.get('model')}",
+             f"model {res.get('model')}" + (f" ({res['backend']})" if res.get("backend") else ""),
              f"{'game':>6} {'expert':>7} {'team':>6}"]
     for g in r["per_game"]:
         lines.append(f"{g['index']:>6} {g['expert']:>7} {g['policy']:>6}")
