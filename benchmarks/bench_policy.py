@@ -1,12 +1,14 @@
-"""Cost of one agent's psi + mu call, TorchScript, one thread: each architecture in the same run (a relay's psi
-reads the n messages heard the step before).
+"""Cost of one agent's psi + mu call, one thread: each model on each backend (TorchScript, compiled) in the same
+run (a relay's psi reads the n messages heard the step before).
 
-    python benchmarks/bench_policy.py [--models models/fov360-w1 models/fov360-w1-deepsets] [--n 15]
+    python benchmarks/bench_policy.py [--models models/fov360-w1-deepsets models/fov360-w1] [--n 15]
+                                      [--backends torchscript compiled]
     python benchmarks/bench_policy.py --fresh   # untrained networks of each arch and scan core
 
 One agent at n vs n: it sees n intruders (360 deg) and hears n messages, its own included. Rounds
 alternate between the candidates so a busy machine slows them alike; prints medians and each
-candidate's ratio to the first one, as JSON.
+candidate's ratio to the first one, as JSON. A compiled candidate's programs are built (or loaded from the
+cache) before the timing; a model that cannot run compiled here is timed on TorchScript only, with the reason.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agentnet.model import load_model
+from agentnet.model import ModelError, load_model
 from sim.game import initial_states
 from sim.observe import observe
 from sim.report import provenance
@@ -75,16 +77,27 @@ def core(manifest: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", type=Path, default=[Path("models/fov360-w1-deepsets"),
-                                                                Path("models/fov360-w1")])
+                                                                Path("models/fov360-w1")])  # the first: the baseline
     ap.add_argument("--fresh", action="store_true", help="time untrained default networks instead")
     ap.add_argument("--n", type=int, default=15)
     ap.add_argument("--calls", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--backends", nargs="+", default=["torchscript", "compiled"], choices=["torchscript", "compiled"])
     a = ap.parse_args()
     torch.set_num_threads(1)
     tmp = tempfile.TemporaryDirectory()
-    paths = fresh_models(Path(tmp.name)) if a.fresh else a.models
-    models = [load_model(p) for p in paths]
+    folders = fresh_models(Path(tmp.name)) if a.fresh else a.models
+    paths, models, skipped = [], [], {}
+    for p in folders:
+        for b in a.backends:
+            try:
+                m = load_model(p, backend=b)
+            except ModelError as e:
+                skipped[f"{p} {b}"] = str(e)
+                continue
+            m.prepare(a.n)
+            paths.append(p)
+            models.append(m)
     args = [inputs(a.n, m.width) for m in models]
     for m, x in zip(models, args, strict=True):
         call_us(m, x, 20)  # warm-up: TorchScript optimizes on the first calls
@@ -97,10 +110,11 @@ def main() -> None:
                "loadavg_1m": os.getloadavg()[0], "torch": torch.__version__}
     print(json.dumps({"n": a.n, "threads": 1, "rounds": a.rounds, "calls_per_round": a.calls, "machine": machine,
                       "results": [
-        {"model": p.name if a.fresh else str(p), "arch": m.manifest.get("arch", "deepsets"), "core": core(m.manifest),
+        {"model": p.name if a.fresh else str(p), "backend": m.backend, "arch": m.manifest.get("arch", "deepsets"),
+         "core": core(m.manifest),
          "psi_mu_us_median": round(statistics.median(t), 1),
          "min": round(min(t), 1), "max": round(max(t), 1), "ratio_to_first": round(statistics.median(t) / base, 2)}
-        for p, m, t in zip(paths, models, times, strict=True)],
+        for p, m, t in zip(paths, models, times, strict=True)], "not_run": skipped,
         "provenance": provenance()}, indent=2))
 
 
