@@ -46,6 +46,8 @@ train b1000 --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS
 cp "$RUNS/b1000/manifest.json" results/experiments/run_b1000.json
 warm a6800-init width=3 relay=true angle_byte=true
 heldout b1000 200
+train b2000 --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS/b6800-init" $MIX --iters 2000
+heldout b2000 200
 # News travels? The same games with psi hearing only itself: bytes 1-2 are then the sender's own angle (the edge
 # token), so no relayed item reaches mu.
 [ -f results/experiments/relay_ablation_b1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
