@@ -35,6 +35,10 @@ from sim import radio as radio_model
 from sim.link import TICK_MS, Inbox
 from sim.radio import BIN, BINS, RadioSpec
 
+# CPU seconds this process has spent in psi and mu (the container adds to it): like time.process_time(), one
+# figure for every agent the process hosts, reported beside it so that the model's share of the CPU is known.
+MODEL_CPU = [0.0]
+
 log = logging.getLogger("agentnet.agent")
 CTL_WAIT_S = 1.0  # how long an observation may wait for the ctl snapshot it names
 
@@ -89,6 +93,7 @@ class Agent:
         self.sent = self.sent_bytes = self.delivered = self.acted = 0
         self.tick_times: list[float] = []
         self.cpu0: float | None = None  # process CPU time at the run's first observation
+        self.model_cpu0 = 0.0  # MODEL_CPU then
         self.last_tick = self.game = -1
         self.box: dict[int, dict[int, bytes]] = {}  # tick -> sender -> message (pruning touches a few ticks)
         # Which of those mu reads (sim.link.Inbox, the rule rollouts and training use): when each can be read,
@@ -265,6 +270,7 @@ class Agent:
             info["process"] = self.facts["process"]
         if self.cpu0 is not None:  # the hosting process's CPU time: agents in one process share it
             info["cpu_s"] = time.process_time() - self.cpu0
+            info["model_cpu_s"] = MODEL_CPU[0] - self.model_cpu0
         if self.tick_times:
             t = np.asarray(self.tick_times) * 1000
             info["compute_ms_p50"] = float(np.percentile(t, 50))
@@ -332,7 +338,7 @@ class Agent:
             self.drop("overtaken", f"own tick {self.tick}")
         self.game, self.last_tick = o.game, o.tick
         if self.cpu0 is None:
-            self.cpu0 = time.process_time()
+            self.cpu0, self.model_cpu0 = time.process_time(), MODEL_CPU[0]
         self._idle()
         if not o.alive:
             return False

@@ -40,8 +40,9 @@ import torch
 import zenoh
 
 from agentnet import wire
-from agentnet.agent import Agent
+from agentnet.agent import MODEL_CPU, Agent
 from agentnet.batch import msg_batch, obs_batch
+from agentnet.forkserver import name_thread
 from agentnet.link import LinkSpec
 from agentnet.model import Model
 from agentnet.zconf import ZenohOptions, effective_mode, open_session
@@ -183,6 +184,7 @@ class Container:
         self.msgs = None
 
     def _pump(self, handler, closing: threading.Event) -> None:
+        name_thread("msgs")  # its CPU apart from the main thread's in top -H and benchmarks/profile_agent.py
         try:
             while True:
                 batch = [handler.recv()]
@@ -383,11 +385,10 @@ class Container:
         self.gather_until = INF
         if players and self.width:
             own, intr, seen = obs_batch([a.obs for a in players])
-            if self.model.relay:  # psi also reads what each agent heard at the tick before
-                said = self.model.psi(own, intr, seen, *msg_batch([a.heard_before() for a in players],
-                                                                   self.width)).numpy()
-            else:
-                said = self.model.psi(own, intr, seen).numpy()
+            heard = msg_batch([a.heard_before() for a in players], self.width) if self.model.relay else ()
+            c = time.thread_time()
+            said = self.model.psi(own, intr, seen, *heard).numpy()  # a relay's psi also reads the tick before's
+            MODEL_CPU[0] += time.thread_time() - c
             for a, m in zip(players, said, strict=True):
                 a.said(m.tobytes(), now)
             # Hosted teammates hear these now, each through its own link from the sender, as if over the wire.
@@ -407,7 +408,9 @@ class Container:
         t0 = time.perf_counter()
         own, intr, seen = obs_batch([a.obs for a in ready])
         msgs, mmask = msg_batch([a.heard() for a in ready], self.width)
+        c = time.thread_time()
         actions = self.model.mu(own, intr, seen, msgs, mmask).numpy()
+        MODEL_CPU[0] += time.thread_time() - c
         dt = time.perf_counter() - t0
         for a, action in zip(ready, np.asarray(actions).tolist(), strict=True):
             a.act(int(action))

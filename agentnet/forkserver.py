@@ -60,7 +60,7 @@ def _child(argv: list[str], log: str, private: list[int]) -> None:
         os.close(out)
         os.close(null)
         sys.argv = ["agentnet", *argv]
-        _name(f"agent {argv[argv.index('--id') + 1]}" if "--id" in argv else f"agentnet {argv[0]}")
+        name_thread(f"agent {argv[argv.index('--id') + 1]}" if "--id" in argv else f"agentnet {argv[0]}")
         from agentnet.cli import app
 
         app(args=argv, prog_name="agentnet")
@@ -82,9 +82,10 @@ def _child(argv: list[str], log: str, private: list[int]) -> None:
             os._exit(code)
 
 
-def _name(name: str) -> None:
-    """The process's name as top and `ps -o comm` show it (Linux; 15 bytes): its command line stays the fork
-    server's, which names the launcher with --parent-pid."""
+def name_thread(name: str) -> None:
+    """The calling thread's name as `top -H` shows it (Linux; 15 bytes); called by the main thread, the process's
+    name as top and `ps -o comm` show it. A forked agent's command line stays the fork server's, which names the
+    launcher with --parent-pid."""
     try:
         import ctypes
 

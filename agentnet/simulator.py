@@ -418,15 +418,18 @@ class SimService:
         out = self._results(per_game, lat, steps_total, play_s - fault_s, startup_s)
         out["fault_wait_s"] = round(fault_s, 3)
         # cpu_s is the hosting process's: count each process once (agents in one container share it)
-        per_proc: dict[str, float] = {}
+        per_proc: dict[str, tuple[float, float]] = {}
         for i, r in [*self.reports.items(), *((r["agent"], r) for r in self.earlier)]:
             p = str(r.get("process", f"agent {i}"))
-            per_proc[p] = max(per_proc.get(p, 0.0), float(r.get("cpu_s", 0.0)))
-        agents_cpu = sum(per_proc.values())
+            cpu, model = per_proc.get(p, (0.0, 0.0))
+            per_proc[p] = (max(cpu, _num(r.get("cpu_s"))), max(model, _num(r.get("model_cpu_s"))))
+        agents_cpu = sum(c for c, _ in per_proc.values())
+        model_cpu = sum(m for _, m in per_proc.values())
         # CPU time per step of the simulator process and of all agents: other load on the machine moves it far
         # less than steps/s
         out["cpu_ms_per_step"] = {"simulator": 1000 * cpu_s / max(steps_total, 1),
-                                  "agents": 1000 * agents_cpu / max(steps_total, 1)}
+                                  "agents": 1000 * agents_cpu / max(steps_total, 1),
+                                  "agents_model": 1000 * model_cpu / max(steps_total, 1)}  # psi and mu's part
         if c.record:
             out["traj"] = _stack(traj)
         return out
@@ -652,3 +655,8 @@ def _stack(games: list[list[tuple]]) -> dict:
         cols = [np.stack([fr[j] for fr in f] + [f[-1][j]] * (T - len(f))) for f in games]
         out[name] = np.stack(cols, 1)
     return out
+
+
+def _num(x) -> float:
+    """A CPU figure from an agent's report (wire data): a finite number >= 0, else 0."""
+    return float(x) if type(x) in (int, float) and 0.0 <= x < float("inf") else 0.0
