@@ -81,6 +81,7 @@ class Container:
         self.model = model
         self.width = model.width
         self.keys = wire.Keys(team)
+        self.key_ids: dict[str, int] = {}  # msg/<id> key -> id, for the keys seen so far
         self.zopts = zopts or ZenohOptions()
         self.parent_pid = parent_pid
         self.process = f"{socket.gethostname()}:{os.getpid()}"
@@ -207,7 +208,11 @@ class Container:
         if not hearing:
             return
         try:
-            s = wire.parse_id(key)
+            s = self.key_ids.get(key)
+            if s is None:
+                s = wire.parse_id(key)
+                if len(self.key_ids) < wire.MAX_AGENTS:  # the team's keys, parsed once; a bad key is never kept
+                    self.key_ids[key] = s
             tick, m = wire.unpack_msg(payload, self.width)
         except wire.WireError as e:
             for a in hearing:

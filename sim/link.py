@@ -25,6 +25,7 @@ of a training step link draws of its own.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -211,7 +212,11 @@ def ticks_of(delay_s, tick_ms: float):
 def first_tick(copies: tuple[float, ...], tick_ms: float) -> int:
     """In how many ticks a message whose copies are delayed by `copies` (s) can be read: its first copy's
     (ticks_of); -1 when no copy arrives."""
-    return min(ticks_of(d, tick_ms) for d in copies) if copies else -1
+    if not copies:
+        return -1
+    # ticks_of's arithmetic on Python floats (IEEE doubles, as numpy's float64): the same ticks, without
+    # numpy's cost per call on every message a runtime agent hears (about 3 us each).
+    return min(math.ceil(float(d) * 1000.0 / tick_ms - 1e-9) for d in copies)
 
 
 class Inbox:
