@@ -4,8 +4,10 @@ run (a relay's psi reads the n messages heard the step before).
     python benchmarks/bench_policy.py [--models models/fov360-w1-deepsets models/fov360-w1] [--n 15]
                                       [--backends torchscript compiled]
     python benchmarks/bench_policy.py --fresh   # untrained networks of each arch and scan core
+    python benchmarks/bench_policy.py --n 60 --agents 15   # one container's call: 15 agents of a team of 60
 
-One agent at n vs n: it sees n intruders (360 deg) and hears n messages, its own included. Rounds
+One agent at n vs n (or --agents K of them in one call): it sees n intruders (360 deg) and hears n messages,
+its own included. Rounds
 alternate between the candidates so a busy machine slows them alike; prints medians and each
 candidate's ratio to the first one, as JSON. A compiled candidate's programs are built (or loaded from the
 cache) before the timing; a model that cannot run compiled here is timed on TorchScript only, with the reason.
@@ -30,14 +32,16 @@ from sim.observe import observe
 from sim.report import provenance
 
 
-def inputs(n: int, width: int, seed: int = 0):
+def inputs(n: int, width: int, agents: int = 1, seed: int = 0):
+    """The first `agents` defenders of a game's first state, as one call: each sees every intruder and hears n."""
     s = initial_states(n, seed, np.arange(1))
     o = observe(s.phi, s.d_alive, s.p, s.i_alive, 360)
-    own = torch.from_numpy(o.own[0, :1].astype(np.float32))  # (1, 2)
-    intr = torch.from_numpy(o.intr[0, :1].astype(np.float32))  # (1, M, 2)
-    seen = torch.from_numpy(o.intr_mask[0, :1])
-    msgs = torch.randint(0, 256, (1, n, width), dtype=torch.uint8)
-    return own, intr, seen, msgs, torch.ones(1, n, dtype=torch.bool)
+    K = agents
+    own = torch.from_numpy(o.own[0, :K].astype(np.float32))  # (K, 2)
+    intr = torch.from_numpy(o.intr[0, :K].astype(np.float32))  # (K, M, 2)
+    seen = torch.from_numpy(o.intr_mask[0, :K])
+    msgs = torch.randint(0, 256, (K, n, width), dtype=torch.uint8)
+    return own, intr, seen, msgs, torch.ones(K, n, dtype=torch.bool)
 
 
 def call_us(m, args, calls: int) -> float:
@@ -80,6 +84,7 @@ def main() -> None:
                                                                 Path("models/fov360-w1")])  # the first: the baseline
     ap.add_argument("--fresh", action="store_true", help="time untrained default networks instead")
     ap.add_argument("--n", type=int, default=15)
+    ap.add_argument("--agents", type=int, default=1, help="agents per call (a container's batch), at most n")
     ap.add_argument("--calls", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--backends", nargs="+", default=["torchscript", "compiled"], choices=["torchscript", "compiled"])
@@ -98,7 +103,9 @@ def main() -> None:
             m.prepare(a.n)
             paths.append(p)
             models.append(m)
-    args = [inputs(a.n, m.width) for m in models]
+    if not 1 <= a.agents <= a.n:
+        raise SystemExit(f"--agents must be 1..n ({a.n}), got {a.agents}")
+    args = [inputs(a.n, m.width, a.agents) for m in models]
     for m, x in zip(models, args, strict=True):
         call_us(m, x, 20)  # warm-up: TorchScript optimizes on the first calls
     times: list[list[float]] = [[] for _ in models]
@@ -108,7 +115,8 @@ def main() -> None:
     base = statistics.median(times[0])
     machine = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu_count": os.cpu_count(),
                "loadavg_1m": os.getloadavg()[0], "torch": torch.__version__}
-    print(json.dumps({"n": a.n, "threads": 1, "rounds": a.rounds, "calls_per_round": a.calls, "machine": machine,
+    print(json.dumps({"n": a.n, "agents_per_call": a.agents, "threads": 1, "rounds": a.rounds,
+                      "calls_per_round": a.calls, "machine": machine,
                       "results": [
         {"model": p.name if a.fresh else str(p), "backend": m.backend, "arch": m.manifest.get("arch", "deepsets"),
          "core": core(m.manifest),

@@ -5,12 +5,14 @@ Prints JSON.
     python benchmarks/bench_runtime.py --model models/fov360-w1 --floor    # ... and the bare floor each round
     python benchmarks/bench_runtime.py --n 60 --groupings 4x15 --rounds 1 --compare --model models/fov360-w1
     python benchmarks/bench_runtime.py --groupings 15x1 --rounds 1         # the old single run
+    python benchmarks/bench_runtime.py --groupings 15x1,1x15 --backends torchscript,compiled  # both, side by side
 
 A grouping PxK is P agent processes hosting K agents each (P * K = n). Each round runs every grouping
 once, in an order that rotates from round to round, so load that drifts during a run weighs on all
 of them alike: compare groupings through `ratio_to_first` (steps/s over the first grouping's in the
 same round) more than through absolute figures. With --floor each round also runs
-bench_zenoh_floor.py --router --model (n processes, real psi/mu, nothing else).
+bench_zenoh_floor.py --router --model (n processes, real psi/mu, nothing else). With --backends every
+grouping runs on each backend ("15x1/compiled"); agents_model is psi and mu's part of the agents' CPU.
 
 steps_per_s counts game steps over the time spent playing (start-up excluded); p50/p99 are the step
 latency (observations out -> every live agent's action in). CPU ms per step: the simulator process
@@ -62,22 +64,25 @@ def groups(spec: str, n: int) -> list[list[int]]:
     return [list(range(j * k, (j + 1) * k)) for j in range(p)]
 
 
-def run_grouping(model: Path, spec: str, args) -> dict:
+def run_grouping(model: Path, name: str, args) -> dict:
+    """One launch of the candidate `name`: a grouping, or grouping/backend with --backends."""
+    spec, _, backend = name.partition("/")
+    backend = backend or None
     sc = parse({"model": str(model), "n": args.n, "games": args.games, "seed": args.seed,
                 "team": f"bench-{os.getpid()}-{spec}", "link": {"drop": args.drop},
                 "processes": groups(spec, args.n), "start_timeout_s": 120.0}, "bench")
     load0 = os.getloadavg()[0]
     t0 = time.monotonic()
-    rep = launch(sc)
+    rep = launch(sc, backend=backend)
     wall = time.monotonic() - t0
     comp50 = [a["compute_ms_p50"] for a in rep["agents"].values() if "compute_ms_p50" in a]
     cpu = rep["cpu_ms_per_step"]
     router = 1000 * (rep["router_cpu_s"] or 0) / rep["steps"]
     out = {
-        "grouping": spec, "steps": rep["steps"], "steps_per_s": round(rep["steps_per_s"], 1),
+        "grouping": spec, "backend": rep["backend"], "steps": rep["steps"], "steps_per_s": round(rep["steps_per_s"], 1),
         "p50_ms": round(rep["p50_ms"], 2), "p99_ms": round(rep["p99_ms"], 2),
         "cpu_ms_per_step": {"simulator": round(cpu["simulator"], 2), "agents": round(cpu["agents"], 2),
-                            "router (whole launch)": round(router, 2),
+                            "agents_model": round(cpu["agents_model"], 2), "router (whole launch)": round(router, 2),
                             "total": round(cpu["simulator"] + cpu["agents"] + router, 2)},
         "rss_mb": {**rep["rss_mb"], "total": round(sum(rep["rss_mb"].values()), 1)},
         "agent_compute_ms_p50": round(float(np.mean(comp50)), 3) if comp50 else None,
@@ -87,7 +92,7 @@ def run_grouping(model: Path, spec: str, args) -> dict:
         "per_game": [g["policy"] for g in rep["results"][0]["per_game"]],
     }
     if args.compare:
-        out["trainer_eval_agreement"] = agreement(model, rep, args)
+        out["trainer_eval_agreement"] = agreement(model, rep, args, backend)
     return out
 
 
@@ -101,13 +106,15 @@ def run_floor(model: Path, args) -> dict:
     return {k: f[k] for k in ("steps_per_s", "p50_ms", "p99_ms", "cpu_ms_per_step")}
 
 
-def agreement(model: Path, rep: dict, args) -> dict:
-    """Per-game captures of the launch against trainer eval's batched psi/mu on the same games."""
+def agreement(model: Path, rep: dict, args, backend: str | None = None) -> dict:
+    """Per-game captures of the launch against trainer eval's batched psi/mu on the same games (the same
+    backend)."""
     from agentnet.model import load_model
     from sim.rollout import rollout
     from trainer.evaluate import team_policy
 
-    m = load_model(model)
+    m = load_model(model, backend=backend)
+    m.prepare(args.n)
     per = rep["results"][0]["per_game"]
     ref = rollout(args.n, args.seed, indices=[g["index"] for g in per], policy=team_policy(m.psi, m.mu), fov=m.fov)
     same = [int(g["policy"]) == int(c) for g, c in zip(per, ref.captures, strict=True)]
@@ -129,6 +136,7 @@ def summary(rounds: list[dict], names: list[str]) -> dict:
             "p99_ms": [r["p99_ms"] for r in rs],
             "cpu_ms_per_step_median": med([r["cpu_ms_per_step"]["total"] for r in rs]),
             "agents_cpu_ms_per_step_median": med([r["cpu_ms_per_step"]["agents"] for r in rs]),
+            "agents_model_cpu_ms_per_step_median": med([r["cpu_ms_per_step"]["agents_model"] for r in rs]),
             "rss_mb_total_median": med([r["rss_mb"]["total"] for r in rs if "rss_mb" in r]),
         }
     return out
@@ -147,10 +155,18 @@ def main() -> None:
     ap.add_argument("--floor-steps", type=int, default=1000)
     ap.add_argument("--compare", action="store_true",
                     help="also play the same games in-process as trainer eval does and report the agreement")
+    ap.add_argument("--backends", default=None,
+                    help="comma list of torchscript, compiled, auto: each grouping on each (default: agentnet's)")
     args = ap.parse_args()
     names = (args.groupings or ("15x1,5x3,3x5,1x15" if args.n == 15 else f"{args.n}x1")).split(",")
     for g in names:
         groups(g, args.n)  # a bad grouping fails before anything runs
+    if args.backends:
+        from agentnet.compiled import BACKENDS
+
+        if bad := [b for b in args.backends.split(",") if b not in BACKENDS]:
+            raise SystemExit(f"--backends: {bad[0]!r} is not one of {', '.join(BACKENDS)}")
+        names = [f"{g}/{b}" for g in names for b in args.backends.split(",")]
     model = Path(args.model) if args.model else ROOT / "models" / "fov180-w2"
     if not (model / "manifest.json").is_file():
         model = stand_in_model()
