@@ -11,6 +11,7 @@ import logging
 import os
 import re
 import sys
+import time
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import Annotated
@@ -44,8 +45,8 @@ LogLevel = Annotated[str, typer.Option("--log-level", help="debug, info, warning
 Backend = Annotated[str | None, typer.Option(
     "--backend",
     help="what runs psi and mu: compiled (AOTInductor, built for this machine at first use and cached; needs a C++ "
-         "compiler and policy.pt2 in the model folder), torchscript, or auto: compiled where it can run, else "
-         "TorchScript  [default: AGENTNET_BACKEND, else auto]")]
+         "compiler and policy.pt2 in the model folder), torchscript, or auto: the compiled programs where they are "
+         "built for this machine (agentnet compile), else TorchScript  [default: AGENTNET_BACKEND, else auto]")]
 
 # The link emulation options: one per sim.link.LinkSpec field, its default, help and limits declared there.
 LINK_PANEL = "Link emulation"
@@ -483,6 +484,39 @@ def demo(
         r.pop("traj")
     _write_json(out / "demo.json", rep)
     typer.echo(f"wall time {rep['wall_s']:.1f} s; agent logs: {rep['logs']}", err=True)
+
+
+@app.command("compile")
+def compile_(
+    model: Annotated[Path, typer.Argument(help="a model folder with policy.pt2 (trainer export adds one)")],
+    team_size: Annotated[str, typer.Option("--team-size", help="the team sizes to build for, a list N1,N2,... "
+                                           "(a size beyond the model's buckets runs TorchScript)")],
+) -> None:
+    """Build MODEL's compiled psi and mu for this machine (AOTInductor), for teams of each --team-size.
+
+    Once per model, torch version and CPU: the programs land in the cache (AGENTNET_CACHE, else
+    ~/.cache/agentnet/compiled) and every command on the default backend (auto) uses them from then on;
+    without them it runs TorchScript. Needs a C++ compiler (g++, c++ or clang++, or CXX). Each program takes
+    1.5-4 minutes of one core on a 2-core VM; a program already built is only checked.
+    """
+    from agentnet.model import ModelError, load_model
+
+    try:
+        sizes = sorted({int(x) for x in team_size.split(",")})
+        if not sizes or sizes[0] < 1:
+            raise ValueError
+    except ValueError:
+        _fail(f"--team-size must be positive integers, e.g. 7 or 7,15; got {team_size!r}")
+    try:
+        m = load_model(model, backend="compiled")
+    except ModelError as e:
+        _fail(str(e))
+    for n in sizes:
+        t0 = time.monotonic()
+        m.prepare(n)
+        S = m.policy.bucket(n)
+        what = "TorchScript (beyond every bucket)" if S is None else "psi, " + (f"mu_{S}" if S else "mu")
+        typer.echo(f"teams of {n}: {what} ready for this machine ({time.monotonic() - t0:.0f} s)")
 
 
 @app.command()

@@ -8,13 +8,16 @@ feature flags), the C++ compiler's version and the compile settings. Another tor
 looks in another folder and compiles its own. Processes that need the same program at once wait on one lock,
 and one of them compiles.
 
-    model = load_model("models/fov360-w1", backend="auto")   # compiled where it can be, else TorchScript
-    model.prepare(15)                                          # compile now for teams of up to 15, not mid-game
+    model = load_model("models/fov360-w1", backend="compiled")  # compiles what is not built yet, at prepare()
+    model.prepare(15)                                             # for teams of up to 15, now, not mid-game
+    model = load_model("models/fov360-w1")                       # auto: never compiles; built programs, else
+    model.prepare(15)                                             # TorchScript (`agentnet compile` builds them)
 
 The scan's mu is one program per bucket of S intruder and S message slots (manifest "programs"): a call is
 padded to the smallest bucket that holds it and the team size given to prepare(), masked slots being
 ignored, so one team plays one program whatever each agent sees. A call larger than every bucket, a folder
-without policy.pt2, or a host without a C++ compiler runs TorchScript, and says so once.
+without policy.pt2, a host without a C++ compiler, or (auto) a program not built yet runs TorchScript, and
+says so once.
 """
 
 from __future__ import annotations
@@ -100,15 +103,22 @@ def _locked(path: Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def compile_program(pt2: Path, program: str, cxx: str, tune: bool | None = None, root: Path | None = None) -> Path:
+class NotBuilt(LookupError):
+    """A program that is not in the cache, where building it was not asked for (the auto backend)."""
+
+
+def compile_program(pt2: Path, program: str, cxx: str, tune: bool | None = None, root: Path | None = None,
+                    build: bool = True) -> Path:
     """The compiled package of `program` in policy.pt2 `pt2` for this host: from the cache, else compiled now
-    (one thread: the agents and the evaluation run on one)."""
+    (one thread: the agents and the evaluation run on one); with build=False, NotBuilt instead."""
     tune = tuned() if tune is None else tune
     key = cache_key(pt2, program, cxx, tune)
     folder = (root or cache_root()) / key["key"]
     out = folder / f"{program}.pt2"
     if out.is_file():
         return out
+    if not build:
+        raise NotBuilt(program)
     with _locked(folder.with_suffix(".lock")):
         if out.is_file():  # another process compiled it while this one waited
             return out
@@ -139,14 +149,16 @@ class Policy:
     """psi and mu of one model folder on the compiled backend, with its TorchScript modules as the fallback for
     what no program covers. Called as the TorchScript modules are (agentnet.model's contract)."""
 
-    def __init__(self, path: Path, manifest: dict, ts_psi, ts_mu, cxx: str):
+    def __init__(self, path: Path, manifest: dict, ts_psi, ts_mu, cxx: str, build: bool = True):
         self.path, self.cxx = path, cxx
+        self.build = build  # compile what the cache lacks (False: NotBuilt, and the caller runs TorchScript)
         self.ts_psi, self.ts_mu = ts_psi, ts_mu
         spec = manifest["programs"]
         self.pt2 = path / spec["file"]
         self.buckets: list[int] | None = spec["mu"]["buckets"]
         self.n = 0  # the team size prepare() was given: the smallest bucket a call uses
         self.loaded: dict[str, object] = {}
+        self.missing: set[str] = set()  # programs found not built (build=False): TorchScript runs those calls
         self.fell_back = False
 
     def program(self, name: str):
@@ -154,11 +166,23 @@ class Policy:
         if name not in self.loaded:
             from torch._inductor import aoti_load_package
 
-            run = aoti_load_package(str(compile_program(self.pt2, name, self.cxx))).loader.run
+            run = aoti_load_package(str(compile_program(self.pt2, name, self.cxx, build=self.build))).loader.run
             # Its runner itself: the package's __call__ parses its input and output specs on every call, about
             # 80 us of a 300-us mu at 15 v 15.
             self.loaded[name] = lambda *x, run=run: run(list(x))[0]
         return self.loaded[name]
+
+    def has(self, name: str) -> bool:
+        """Whether program `name` can run here now: loaded, or in the cache (or compiled now, where this builds)."""
+        if name in self.missing:
+            return False
+        try:
+            self.program(name)
+        except NotBuilt:
+            self.missing.add(name)
+            self._fall_back(f"{name} is not built for this machine (agentnet compile {self.path} builds it)")
+            return False
+        return True
 
     def bucket(self, size: int) -> int | None:
         """The mu bucket for a call with `size` intruder or message slots (None: no program holds it)."""
@@ -168,7 +192,8 @@ class Policy:
 
     def prepare(self, n: int) -> None:
         """Compile (or load) the programs that teams of n play, now; from here on every call runs at least on
-        the bucket of n (as a game of n is played whatever each agent sees)."""
+        the bucket of n (as a game of n is played whatever each agent sees). NotBuilt where one is not in the
+        cache and this policy does not build."""
         self.n = n
         self.program("psi")
         if (S := self.bucket(n)) is not None:
@@ -185,6 +210,8 @@ class Policy:
         """psi, of any number of intruders and (a relay) messages: none is one masked slot (exactly the same)."""
         if intr.shape[1] == 0:
             intr, seen = intr.new_zeros(own.shape[0], 1, 2), seen.new_zeros(own.shape[0], 1)
+        if not self.has("psi"):
+            return self.ts_psi(own, intr, seen, *heard)
         if heard and heard[0].shape[1] == 0:
             heard = (heard[0].new_zeros(own.shape[0], 1, heard[0].shape[2]), heard[1].new_zeros(own.shape[0], 1))
         return self.program("psi")(own.contiguous(), intr.contiguous(), seen.contiguous(),
@@ -196,6 +223,8 @@ class Policy:
         S = self.bucket(max(M, J if msgs.shape[2] else 0))
         if S is None:
             self._fall_back(f"a call with {M} intruder and {J} message slots is larger than every mu program")
+            return self.ts_mu(own, intr, seen, msgs, msg_mask)
+        if not self.has(f"mu_{S}" if S else "mu"):
             return self.ts_mu(own, intr, seen, msgs, msg_mask)
         if S == 0:  # one program of any shape (Deep-Sets)
             return self.program("mu")(own, intr, seen, msgs, msg_mask)

@@ -33,12 +33,28 @@ class Model:
     manifest: dict
     backend: str = "torchscript"  # what runs psi and mu: torchscript or compiled
     policy: object = None  # the compiled backend's Policy
+    build: bool = True  # compile what is not built for this machine yet (False: auto, which runs TorchScript)
 
     def prepare(self, n: int) -> None:
         """Ready psi and mu for teams of up to n now (the compiled backend compiles or loads its programs), so
-        that no game waits on it."""
-        if self.policy is not None:
+        that no game waits on it. On auto, where they are not built for this machine, TorchScript plays teams of
+        n (said once): `agentnet compile` builds them."""
+        from agentnet.compiled import NotBuilt
+
+        if self.policy is None:
+            return
+        try:
             self.policy.prepare(n)
+            on = True
+        except NotBuilt:  # only where build is False
+            on = False
+            why = (f"its compiled programs for teams of {n} are not built for this machine; `agentnet compile "
+                   f"{self.path} --team-size {n}` builds them once (minutes; it needs a C++ compiler)")
+            if why not in _SAID:
+                _SAID.add(why)
+                log.warning("%s runs TorchScript: %s", self.path, why)
+        self.backend = "compiled" if on else "torchscript"
+        self.psi, self.mu = (self.policy.psi, self.policy.mu) if on else (self.policy.ts_psi, self.policy.ts_mu)
 
     @property
     def width(self) -> int:
@@ -55,14 +71,15 @@ class Model:
 
 
 def default_backend() -> str:
-    """AGENTNET_BACKEND, else auto: the compiled backend where it can run, else TorchScript."""
+    """AGENTNET_BACKEND, else auto: the compiled backend where its programs are built for this machine, else
+    TorchScript."""
     return os.environ.get("AGENTNET_BACKEND", "auto")
 
 
 def load_model(path: str | Path, width: int | None = None, backend: str | None = None) -> Model:
     """Load and validate `path`. `width`, if given, must match the manifest. `backend`: torchscript, compiled
-    (an error where it cannot run) or auto (compiled where it can, else TorchScript, said once); None:
-    default_backend()."""
+    (an error where it cannot run; programs not built for this machine are compiled at first use) or auto
+    (compiled where its programs are built here, else TorchScript, said once); None: default_backend()."""
     from agentnet.compiled import BACKENDS
 
     backend = backend or default_backend()
@@ -127,5 +144,6 @@ def with_backend(model: Model, backend: str) -> Model:
             _SAID.add(why)
             log.warning("%s runs TorchScript: %s", model.path, why)
         return model
-    policy = Policy(model.path, model.manifest, model.psi, model.mu, compiler())
-    return Model(model.path, policy.psi, policy.mu, model.manifest, "compiled", policy)
+    build = backend == "compiled"
+    policy = Policy(model.path, model.manifest, model.psi, model.mu, compiler(), build=build)
+    return Model(model.path, policy.psi, policy.mu, model.manifest, "compiled", policy, build)

@@ -207,3 +207,33 @@ def test_trainer_export_adds_policy_pt2_to_a_folder(tmp_path):
     assert manifest["programs"]["torch"] == torch.__version__
     assert {f: (folder / f).read_bytes() for f in ("psi.pt", "mu.pt")} == before
     assert compiled.why_not(folder, manifest) is None  # this host can compile it
+
+
+def test_auto_runs_compiled_only_where_built(built, tmp_path, monkeypatch, caplog):
+    """auto never compiles: programs built for this machine (here by the fixture, or by `agentnet compile`) run;
+    with none built, TorchScript plays and says once how to build them, and nothing is compiled."""
+    folder, cache = built
+    monkeypatch.setattr("agentnet.model._SAID", set())
+    r = subprocess.run(CLI + ["compile", str(folder), "--team-size", str(N)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and f"teams of {N}: psi, mu_4 ready" in r.stdout, r.stderr
+    m = load_model(folder, backend="auto")
+    m.prepare(N)
+    assert m.backend == "compiled"
+    empty = tmp_path / "empty"
+    monkeypatch.setenv("AGENTNET_CACHE", str(empty))
+    with caplog.at_level(logging.WARNING, "agentnet.model"):
+        for _ in range(2):
+            m = load_model(folder, backend="auto")
+            m.prepare(N)
+            assert m.backend == "torchscript"
+    said = [r.message for r in caplog.records]
+    assert len(said) == 1 and "not built for this machine" in said[0] and "agentnet compile" in said[0], said
+    own, intr, seen, _ = states(4, 3)
+    ts = load_model(folder, backend="torchscript")
+    with torch.inference_mode():
+        assert torch.equal(m.psi(own, intr, seen), ts.psi(own, intr, seen))
+    assert not any(empty.rglob("*.pt2"))
+    bad = subprocess.run(CLI + ["compile", str(folder), "--team-size", "0"], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "--team-size must be positive integers" in bad.stderr

@@ -198,14 +198,18 @@ def run_eval(cfg, link: LinkSpec, pool=None, jobs: int = 1, sizes=None) -> dict:
         f = cfg.fov or m.fov
         width, comm, backend = m.width, m.manifest.get("comm_dropout"), m.backend
         w = max(m.width, 1)
-        policy = team_policy(m.psi, m.mu, m.relay, w)
-    rows = []
+    rows, ran = [], []
     for n in (sizes or list)(sz):
         if backend is not None:
             m.prepare(n)  # compiled: its programs for n are built (or loaded) here, once, not in the workers
+            backend = m.backend  # auto: TorchScript for a size whose programs are not built here
+            ran.append(backend)
+            policy = team_policy(m.psi, m.mu, m.relay, w)
         rows += evaluate(cfg.model if pool is not None else policy, f, [n], cfg.games, cfg.seed, link=link,
                          radio=radio_spec, width=w, pool=pool, jobs=jobs, tick_ms=cfg.tick_ms if stale else None,
                          max_age=max_age, backend=backend)
+    if ran:  # what played: one backend, or "compiled, torchscript" where the sizes differ
+        backend = ", ".join(dict.fromkeys(ran))
     return {"model": cfg.model, "backend": backend, "fov": f, "width": width, "comm_dropout": comm, "drop": link.drop,
             "seed": cfg.seed,
             "link": link.to_dict(), "radio": radio_spec.to_dict() if radio_spec else None,
