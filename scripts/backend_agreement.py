@@ -21,6 +21,13 @@ from sim.report import provenance
 from sim.rollout import rollout
 from trainer.evaluate import parse_sizes, team_policy
 
+CHUNK = 20_000  # rows per call: a whole evaluation's states at once took over 24 GB at n = 15
+
+
+def chunked(f, *xs: torch.Tensor) -> torch.Tensor:
+    """f over the rows of xs, CHUNK rows a call (each row's result does not depend on the others in its call)."""
+    return torch.cat([f(*(x[i:i + CHUNK] for x in xs)) for i in range(0, xs[0].shape[0], CHUNK)])
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,13 +57,13 @@ def main() -> None:
         alive = torch.from_numpy(t["d_alive"].reshape(T * G, n)).repeat_interleave(n, 0)
         row = {"n": n, "agent_steps": int(live.sum())}
         with torch.inference_mode():
-            said = [ts.psi(own, intr, seen), cm.psi(own, intr, seen)]
+            said = [chunked(ts.psi, own, intr, seen), chunked(cm.psi, own, intr, seen)]
             diff = (said[0] != said[1]).any(-1) & torch.from_numpy(live)
             row["psi_bytes_that_differ"] = int(diff.sum())
             team = said[0].reshape(T * G, 1, n, -1).expand(-1, n, n, said[0].shape[-1]).reshape(K, n, -1).contiguous()
             for name, heard in (("all", alive), ("random", alive & (torch.rand(K, n, generator=torch.Generator()
                                                                                 .manual_seed(a.seed)) < a.heard))):
-                x, y = ts.mu(own, intr, seen, team, heard), cm.mu(own, intr, seen, team, heard)
+                x, y = chunked(ts.mu, own, intr, seen, team, heard), chunked(cm.mu, own, intr, seen, team, heard)
                 flip = (x != y) & torch.from_numpy(live)
                 row[f"mu_actions_that_differ_heard_{name}"] = int(flip.sum())
                 if logits is not None and flip.any():

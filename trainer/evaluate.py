@@ -192,9 +192,12 @@ def run_eval(cfg, link: LinkSpec, pool=None, jobs: int = 1, sizes=None) -> dict:
         width, comm, f, w = None, None, cfg.fov or 360, 1
         policy = baseline_policy(cfg.model)
     else:
-        from agentnet.model import load_model
+        from agentnet.model import default_backend, load_model
 
-        m = load_model(cfg.model, backend=cfg.backend)
+        # auto plays TorchScript here: each call batches every game's agents, where the compiled programs (tuned
+        # for one agent's call) were slower: 374 s against 285 at n = 15, 200 games (docs/performance.md)
+        backend = cfg.backend or default_backend()
+        m = load_model(cfg.model, backend="torchscript" if backend == "auto" else backend)
         f = cfg.fov or m.fov
         width, comm, backend = m.width, m.manifest.get("comm_dropout"), m.backend
         w = max(m.width, 1)

@@ -40,8 +40,8 @@ class EvalConfig:
                        "game for game, in less time on several cores.", min=1)
     backend: str | None = option(None, "What runs psi and mu: compiled (AOTInductor programs built for this machine "
                                  "at first use and cached; needs a C++ compiler and a model folder with "
-                                 "policy.pt2), torchscript, or auto (the compiled programs where they are built for "
-                                 "this machine by `agentnet compile`, else TorchScript). "
+                                 "policy.pt2), torchscript, or auto: TorchScript, which is faster for an evaluation's "
+                                 "batched calls. "
                                  "Default: AGENTNET_BACKEND, else auto.", choices=("auto", "compiled", "torchscript"))
     ray: str | None = option(None, "Play the games as tasks on a Ray cluster (the same games): 'local' starts one on "
                              "this machine for this run, or give the address of a running one: auto, HOST:PORT or "
