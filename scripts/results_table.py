@@ -253,10 +253,11 @@ def policy_cost() -> list[str]:
     d = load("bench:bench_policy")
     if not d:
         return []
-    out = head(["model", "arch", "µs per call (median)", "min - max of rounds", "ratio to the first"], 3)
+    out = head(["model", "arch", "backend", "µs per call (median)", "min - max of rounds", "ratio to the first"], 3)
     for r in d["results"]:
-        out.append(row([f"`{r['model']}`", r.get("core", r["arch"]), f"{r['psi_mu_us_median']:.0f}",
-                        f"{r['min']:.0f} - {r['max']:.0f}", f"{r['ratio_to_first']:.2f}"]))
+        out.append(row([f"`{r['model']}`", r.get("core", r["arch"]), r.get("backend", "torchscript"),
+                        f"{r['psi_mu_us_median']:.0f}", f"{r['min']:.0f} - {r['max']:.0f}",
+                        f"{r['ratio_to_first']:.2f}"]))
     return out
 
 
@@ -550,7 +551,8 @@ TABLES = [
     Table("variants", "Longer, deeper, bigger batches, larger training teams: captures / expert.",
           Sweep(("variant", "results file", "steps"), [Line((what, f"`{f}.json`", steps), f)
                                                        for f, what, steps in VARIANTS], FOUR, right=5)),
-    Table("policy-cost", "benchmarks/bench_policy.py: one agent's psi + mu call at 15 vs 15.", Custom(policy_cost)),
+    Table("policy-cost", "benchmarks/bench_policy.py: one agent's psi + mu call at 15 vs 15, each backend.",
+          Custom(policy_cost)),
     Table("bench-sim", "benchmarks/bench_sim.py: the expert's matching and labels, per state.", Custom(bench_sim)),
     Table("bench-record", "benchmarks/bench_record.py: what recording costs, round by round.", Custom(bench_record)),
     Table("cores", "The scan cores side by side: fit with exact teammate angles and the cost of a call.",
