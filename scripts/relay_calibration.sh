@@ -10,9 +10,12 @@
 # minutes (manifest: training.cpu_s_with_init), and the relay stays within 90 minutes of one core.
 # Seeds: training 11 (states, DAgger games); held out 2026 (games, label states). Nothing is tuned: one recipe
 # per row. RUNS (default ~/runs/relay) holds the runs; one training at a time, nice 10, one thread each.
+# ROWS (default "b a") picks the rows to run, e.g. ROWS=a scripts/relay_calibration.sh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-$HOME/runs/relay}
+ROWS=${ROWS:-b a}
+row() { [[ " $ROWS " == *" $1 "* ]]; }
 T=".venv/bin/trainer"
 mkdir -p "$RUNS"
 export OMP_NUM_THREADS=1
@@ -41,10 +44,10 @@ if [ ! -f "$W1/manifest.json" ]; then
   for f in $(git ls-tree --name-only b5d7def models/fov360-w1/); do git show "b5d7def:$f" > "$W1/$(basename "$f")"; done
 fi
 MIX="--radio disc:0.6-2.0 --n-max 15 --max-agents 432 --dagger 2 --dagger-games 8 --lr 7e-4 --seed 11 --ckpt-every 100"
+if row b; then
 warm b6800-init width=3 relay=true angle_byte=true relay_items=true
 train b1000 --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS/b6800-init" $MIX --iters 1000
 cp "$RUNS/b1000/manifest.json" results/experiments/run_b1000.json
-warm a6800-init width=3 relay=true angle_byte=true
 heldout b1000 200
 train b2000 --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS/b6800-init" $MIX --iters 2000
 heldout b2000 200
@@ -53,7 +56,11 @@ heldout b2000 200
 [ -f results/experiments/relay_ablation_b1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
   "$RUNS/b1000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
   --json results/experiments/relay_ablation_b1000.json
+fi
+if row a; then
+warm a6800-init width=3 relay=true angle_byte=true
 train a1000 --fov 360 --width 3 --relay --angle-byte --teacher-kl 1.0 --beyond-loss 0.2 --init "$RUNS/a6800-init" \
   $MIX --iters 1000
 cp "$RUNS/a1000/manifest.json" results/experiments/run_a1000.json
 heldout a1000 "${A_GAMES:-200}"
+fi
