@@ -4,17 +4,20 @@
 #   b: engineered relayed items (--relay-items): psi fixed (own angle, and the angles of the farthest teammates
 #      heard on each side), mu learns;
 #   a: a learned relay with byte 0 the fixed angle code (--angle-byte), learned bytes 1-2, the KL toward the same
-#      network hearing everyone (--teacher-kl) and the beyond-range head (--beyond-loss).
+#      network hearing everyone (--teacher-kl) and the beyond-range head (--beyond-loss);
+#   f: the distributed scan (--relay-fields, 4 bytes): byte 0 the angle code, bytes 1-2 the boundary fields L and
+#      R, byte 3 their arcs; the KL toward the same network hearing everyone; 4 exchange rounds a state, so a field
+#      can cross four hops in training.
 # Both warm-start from fov360-w1's weights before its fine-tune on larger teams (commit b5d7def, 53.8 CPU
 # minutes), of the same names and shapes (scripts/warm_start.py), so each row's CPU time includes those 53.8
 # minutes (manifest: training.cpu_s_with_init), and the relay stays within 90 minutes of one core.
 # Seeds: training 11 (states, DAgger games); held out 2026 (games, label states). Nothing is tuned: one recipe
 # per row. RUNS (default ~/runs/relay) holds the runs; one training at a time, nice 10, one thread each.
-# ROWS (default "b a") picks the rows to run, e.g. ROWS=a scripts/relay_calibration.sh.
+# ROWS (default "b a f") picks the rows to run, e.g. ROWS=a scripts/relay_calibration.sh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-$HOME/runs/relay}
-ROWS=${ROWS:-b a}
+ROWS=${ROWS:-b a f}
 row() { [[ " $ROWS " == *" $1 "* ]]; }
 T=".venv/bin/trainer"
 mkdir -p "$RUNS"
@@ -63,4 +66,15 @@ train a1000 --fov 360 --width 3 --relay --angle-byte --teacher-kl 1.0 --beyond-l
   $MIX --iters 1000
 cp "$RUNS/a1000/manifest.json" results/experiments/run_a1000.json
 heldout a1000 "${A_GAMES:-200}"
+fi
+if row f; then
+warm f6800-init width=4 relay=true angle_byte=true relay_fields=true
+train f1000 --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl 1.0 --rounds 4 \
+  --init "$RUNS/f6800-init" $MIX --iters 1000
+cp "$RUNS/f1000/manifest.json" results/experiments/run_f1000.json
+heldout f1000 200
+# News travels? psi hearing only itself: every field starts afresh at its sender, so none carries news.
+[ -f results/experiments/relay_ablation_f1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
+  "$RUNS/f1000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
+  --json results/experiments/relay_ablation_f1000.json
 fi

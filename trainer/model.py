@@ -23,6 +23,12 @@ what `engineered` sends), mu's scan places the teammate at that angle, and the b
 With relay_items (a relay, angle_byte, w = 3), psi is fixed too: bytes 1 and 2 are the angles of the teammates
 it heard the step before farthest counter-clockwise and clockwise of it, and mu inserts those into the scan as
 items of their own ("relayed"), one per angle not already heard directly.
+With relay_fields (a relay, angle_byte, w = 4), psi sends two boundary fields of a distributed scan: byte 1, L,
+is tau_l of what the agent perceives and of the L of its nearest heard counter-clockwise teammate (the step
+before); byte 2, R, the mirror image; byte 3 the arc each field has travelled (in 16ths of a half circle), so a
+field that would pass the antipode is dropped and its successor starts afresh. mu opens its forward sweep with the
+R of the farthest heard clockwise teammate and its backward sweep with the L of the farthest counter-clockwise one
+(two items outside the bearings of everything else), and reads every teammate's fields with its item.
 
 TeamNet.forward runs the whole team at once (training); TeamNet.psi and TeamNet.mu run one agent per
 row, and trainer/export.py scripts them into psi.pt and mu.pt.
@@ -80,6 +86,10 @@ class Config:
                                "2 are the angles of the teammates it heard the step before farthest counter-"
                                "clockwise and clockwise of it (its own when none), and mu inserts them into the "
                                "scan as items flagged relayed. Only mu learns.")
+    relay_fields: bool = option(False, "With --relay --angle-byte --width 4: bytes 1-2 are the two boundary fields "
+                                "of a distributed scan, each learned from the agent's perception and the field of "
+                                "its nearest heard teammate on that side the step before; byte 3 their arcs. mu "
+                                "opens each sweep with the field from beyond the farthest teammate heard.")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -107,6 +117,8 @@ class Config:
             out.append("--angle-byte needs --arch scan and --width >= 1")
         if self.relay_items and not (self.relay and self.angle_byte and self.width == 3):
             out.append("--relay-items needs --relay --angle-byte --width 3")
+        if self.relay_fields and not (self.relay and self.angle_byte and self.width == 4 and not self.relay_items):
+            out.append("--relay-fields needs --relay --angle-byte --width 4 (and not --relay-items)")
         return out
 
 
@@ -174,6 +186,46 @@ def farthest(own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torc
     return torch.cat([me, torch.remainder(me + ccw, 256.0), torch.remainder(me + cw, 256.0)], -1)
 
 
+# relay_fields' arcs: a field expires past half the circle, 128 angle levels, as the scan cuts at the antipode; on
+# the wire an arc is a nibble of 8-level steps (11.25 deg). TorchScript reads no module constants: the figures are
+# written out where used.
+
+
+def nearest_side(off: torch.Tensor, heard: torch.Tensor, ccw: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """Offsets off (..., J) in levels of the heard (..., J) teammates -> the index (..., 1) of the nearest one on
+    the counter-clockwise (off > 0) or clockwise (off < 0) side, and whether there is one (..., 1)."""
+    side = heard & (off > 0) if ccw else heard & (off < 0)
+    key = torch.where(side, off.abs(), torch.full_like(off, 1000.0))
+    return torch.argmin(key, -1, keepdim=True), side.any(-1, keepdim=True)
+
+
+def farthest_side(off: torch.Tensor, heard: torch.Tensor, ccw: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """As nearest_side, the farthest heard teammate on that side."""
+    side = heard & (off > 0) if ccw else heard & (off < 0)
+    key = torch.where(side, off.abs(), torch.full_like(off, -1.0))
+    return torch.argmax(key, -1, keepdim=True), side.any(-1, keepdim=True)
+
+
+def field_arcs(codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """relay_fields' byte 3 (..., as 0..255 floats) -> the arcs of L and R in levels (...), (...)."""
+    return torch.floor(codes / 16) * 8.0, torch.remainder(codes, 16) * 8.0
+
+
+def field_input(off: torch.Tensor, heard: torch.Tensor, arc: torch.Tensor, field: torch.Tensor, rho: torch.Tensor,
+                ccw: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """One field of relay_fields' psi: the heard teammates' offsets off (..., J) in levels, heard (..., J), their
+    fields' arcs (..., J) and values field (..., J), the agent's rho (..., 2F) -> tau_l's or tau_r's input
+    (..., 2F + 4) and the new field's arc on the wire (..., 1), 0..15. It continues the nearest heard teammate's
+    field on that side unless that would pass the half circle."""
+    j, has = nearest_side(off, heard, ccw)  # (..., 1)
+    step = off.gather(-1, j).abs()
+    travelled = arc.gather(-1, j) + step
+    ok = (has & (travelled <= 128.0)).to(rho.dtype)  # half the circle
+    prev = field.gather(-1, j) * ok  # its gradient kept: quantize passes it through
+    x = torch.cat([rho, prev, ok, travelled * ok / 128.0, step * ok / 128.0], -1)
+    return x, torch.clamp(torch.round(travelled * ok / 8.0), max=15.0)
+
+
 def rotate_into(own: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     """Points (..., J, 2) in the frame where the agent at `own` (..., 2) sits on +x."""
     c, s = own[..., 0:1], own[..., 1:2]
@@ -224,13 +276,17 @@ class Scan(nn.Module):
         super().__init__()
         H, F, L, d = cfg.hidden, cfg.feat, cfg.layers, cfg.scan_dim
         self.width, self.angle_byte, self.relay_items = cfg.width, cfg.angle_byte, cfg.relay_items
+        self.relay_fields = cfg.relay_fields
         if cfg.angle_byte:  # the bearing is byte 0; sigma reads it and what follows (bytes 1-2 of relay_items
             # as the angles they are), both in the receiver's frame
-            self.sigma = mlp(2 + (4 if cfg.relay_items else cfg.width - 1), H, F, L)
+            self.sigma = mlp(2 + (4 if cfg.relay_items or cfg.relay_fields else cfg.width - 1), H, F, L)
         else:
             self.sigma = mlp(max(cfg.width, 1), H, F + 2, L)  # -> (features, bearing as a 2-vector)
         if cfg.relay_items:
             self.relay_in = nn.Linear(4, d)  # a relayed angle and the teammate that relayed it; its bias: the flag
+        if cfg.relay_fields:  # a field from beyond, its arc and the teammate that sent it, one layer per sweep
+            self.field_fwd = nn.Linear(4, d)
+            self.field_bwd = nn.Linear(4, d)
         self.self_in = nn.Linear(2 * F, d)
         self.intr_in = nn.Linear(F + 2, d)
         self.mate_in = nn.Linear(F + 2, d)
@@ -264,6 +320,25 @@ class Scan(nn.Module):
         x = self.relay_in(torch.cat([ru, rb], -1))
         return x, torch.atan2(ru[..., 1], ru[..., 0]), ok
 
+    def boundary_items(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """relay_fields: what lies beyond the teammates heard, as two items that open the sweeps: the R of the
+        farthest heard clockwise (bearing -4, before every other item) and the L of the farthest heard counter-
+        clockwise (bearing +4, after every other): own (K, 2), vals (K, J, 4), heard (K, J) -> items (K, 2, d),
+        bearings (K, 2), present (K, 2)."""
+        codes = torch.round(vals * 255.0)  # (K, J, 4)
+        off = circ(angle_code(own), codes[..., 0])  # (K, J) levels; the agent's own message is at 0
+        arc_l, arc_r = field_arcs(codes[..., 3])
+        j_cw, has_cw = farthest_side(off, heard, False)  # (K, 1)
+        j_ccw, has_ccw = farthest_side(off, heard, True)
+        u_cw = rotate_into(own, code_unit(codes[..., 0].gather(1, j_cw)))  # (K, 1, 2): the sender in the frame
+        u_ccw = rotate_into(own, code_unit(codes[..., 0].gather(1, j_ccw)))
+        fwd = self.field_fwd(torch.cat([vals[..., 2].gather(1, j_cw), arc_r.gather(1, j_cw) / 128.0, u_cw[:, 0]], -1))
+        bwd = self.field_bwd(torch.cat([vals[..., 1].gather(1, j_ccw), arc_l.gather(1, j_ccw) / 128.0, u_ccw[:, 0]],
+                                       -1))
+        b = torch.tensor([-4.0, 4.0], device=own.device).expand(own.shape[0], 2)
+        return torch.stack([fwd, bwd], 1), b, torch.cat([has_cw, has_ccw], 1)
+
     def teammates(self, own: torch.Tensor, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Heard messages vals (K, J, w) -> sigma's features (K, J, F) and the sender's bearing in the receiver's
         frame (K, J, 2)."""
@@ -273,6 +348,9 @@ class Scan(nn.Module):
             if self.relay_items:
                 rest = torch.cat([rotate_into(own, code_unit(codes[..., 1])),
                                   rotate_into(own, code_unit(codes[..., 2]))], -1)
+            elif self.relay_fields:
+                arc_l, arc_r = field_arcs(codes[..., 3])
+                rest = torch.cat([vals[..., 1:3], torch.stack([arc_l, arc_r], -1) / 128.0], -1)
             else:
                 rest = vals[..., 1:]
             return self.sigma(torch.cat([ru, rest], -1)), ru
@@ -297,6 +375,11 @@ class Scan(nn.Module):
             items.append(x)
             bear.append(b)
             valid.append(ok)
+        if hasattr(self, "field_fwd"):  # relay_fields (resolved when TorchScript compiles)
+            x, b, ok = self.boundary_items(own, vals, heard)
+            items.append(x)
+            bear.append(b)
+            valid.append(ok)
         x, b, ok = torch.cat(items, 1), torch.cat(bear, 1), torch.cat(valid, 1)  # (K, I, d), (K, I), (K, I)
         return self.nu(torch.cat([rho, self.core(self.self_in(rho), x, b, ok)], -1))
 
@@ -313,9 +396,12 @@ class TeamNet(nn.Module):
         w = max(cfg.width, 1)  # width 0 keeps a dummy output, so every width has one shape
         self.rho_d = mlp(2, H, F, L)
         self.rho_a = mlp(6 if cfg.body_frame else 2, H, F, L)
-        if not cfg.relay_items:  # relay_items' psi is fixed (farthest): nothing of psi learns
+        if cfg.relay_fields:  # each field from what the agent perceives and its neighbour's field on that side
+            self.tau_l = mlp(2 * F + 4, H, 1, L)
+            self.tau_r = mlp(2 * F + 4, H, 1, L)
+        elif not cfg.relay_items:  # relay_items' psi is fixed (farthest): nothing of psi learns
             self.tau = mlp((3 if cfg.relay else 2) * F, H, w, L)
-        if cfg.relay and not cfg.relay_items:
+        if cfg.relay and not (cfg.relay_items or cfg.relay_fields):
             self.sigma_r = mlp(w + 2, H, F, L)  # a heard message and the agent's own position -> relay features
         if cfg.arch == "scan":
             self.scan = Scan(cfg)  # holds sigma and nu
@@ -342,6 +428,24 @@ class TeamNet(nn.Module):
             return out[..., : self.width]
         return rho.new_zeros(list(rho.shape[:-1]) + [self.width])  # relay_items says farthest()
 
+    def fields(self, own: torch.Tensor, rho: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
+        """relay_fields' psi: agents at own (..., 2) perceiving rho (..., 2F), the messages they heard the step
+        before vals (..., J, 4), heard (..., J) -> the message (..., 4) in [0, 1], on the 256-level grid: the angle
+        byte, L, R and their arcs. L continues the L of the nearest heard counter-clockwise teammate, unless that
+        field would pass the half circle; then, or with nobody heard on that side, L starts here (arc 0)."""
+        # One absent slot more, so that an agent that heard nothing (J = 0 in the runtime) has a side to look at.
+        vals = torch.cat([vals, vals.new_zeros(vals.shape[:-2] + (1, 4))], -2)  # (..., J + 1, 4)
+        heard = torch.cat([heard, heard.new_zeros(heard.shape[:-1] + (1,))], -1)
+        codes = torch.round(vals * 255.0)
+        me = angle_code(own)  # (..., 1)
+        off = circ(me, codes[..., 0])  # (..., J + 1) levels
+        arc_l, arc_r = field_arcs(codes[..., 3])
+        x_l, arc_l = field_input(off, heard, arc_l, vals[..., 1], rho, True)
+        x_r, arc_r = field_input(off, heard, arc_r, vals[..., 2], rho, False)
+        lr = torch.sigmoid(torch.cat([self.tau_l(x_l), self.tau_r(x_r)], -1))  # (..., 2)
+        lr = lr + (torch.round(lr * 255.0) / 255.0 - lr).detach()  # quantize(), written out for TorchScript
+        return torch.cat([me / 255.0, lr, (arc_l * 16 + arc_r) / 255.0], -1)
+
     def relayed(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
         """sigma_r, then a max: own (..., 2), the values of the messages heard the step before vals (..., J, w),
         heard (..., J) -> r (..., F). A max, not a sum: exact in any order, so an agent that gets its messages
@@ -354,6 +458,9 @@ class TeamNet(nn.Module):
             heard: torch.Tensor) -> torch.Tensor:
         """One agent per row: own (K, 2), intr (K, M, 2), intr_mask (K, M), and for a relay the values of the
         messages it heard the step before vals (K, J, w), heard (K, J) -> its message, uint8 (K, w)."""
+        if hasattr(self, "tau_l"):  # relay_fields (resolved when TorchScript compiles)
+            rho = self.perceive(own, intr, intr_mask)[0]
+            return torch.round(self.fields(own, rho, vals, heard) * 255.0).to(torch.uint8)
         if not hasattr(self, "tau"):  # relay_items: fixed bytes (resolved when TorchScript compiles)
             return farthest(own, vals, heard).to(torch.uint8)
         rho = self.perceive(own, intr, intr_mask)[0]
@@ -390,7 +497,13 @@ class TeamNet(nn.Module):
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
         r = rho.new_zeros(B, N, self.feat)
-        if not hasattr(self, "tau"):  # relay_items: psi's fixed bytes, exchanged round by round
+        if hasattr(self, "tau_l"):  # relay_fields: the fields travel one hop per round
+            msg = self.fields(own, rho, own.new_zeros(B, N, 1, 4), agent_mask.new_zeros(B, N, 1))
+            for mask in rounds:
+                ok = agent_mask.unsqueeze(1).expand(B, N, N) if mask is None else agent_mask.unsqueeze(1) & mask
+                msg = self.fields(own, rho, msg.unsqueeze(1).expand(B, N, N, 4), ok)
+            rho_t = rho
+        elif not hasattr(self, "tau"):  # relay_items: psi's fixed bytes, exchanged round by round
             msg = farthest(own, own.new_zeros(B, N, 1, 3), agent_mask.new_zeros(B, N, 1)) / 255.0
             for mask in rounds:
                 ok = agent_mask.unsqueeze(1).expand(B, N, N) if mask is None else agent_mask.unsqueeze(1) & mask

@@ -98,8 +98,8 @@ def check(cfg: TrainConfig) -> None:
     problems = cfg.problems()
     if cfg.bearing_loss > 0 and cfg.arch != "scan":
         problems.append(f"--bearing-loss needs --arch scan (use --bearing-loss 0), got {cfg.bearing_loss}")
-    if cfg.beyond_loss and not (cfg.relay and not cfg.relay_items):
-        problems.append("--beyond-loss needs --relay with a learned psi (not --relay-items)")
+    if cfg.beyond_loss and not (cfg.relay and not cfg.relay_items and not cfg.relay_fields):
+        problems.append("--beyond-loss needs --relay with psi's relay features (not --relay-items or --relay-fields)")
     if cfg.teacher_kl and cfg.latency_ms:
         problems.append("--teacher-kl does not train with --latency-ms")
     if cfg.relay and cfg.width == 0:
