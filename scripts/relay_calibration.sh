@@ -77,4 +77,12 @@ heldout f1000 200
 [ -f results/experiments/relay_ablation_f1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
   "$RUNS/f1000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
   --json results/experiments/relay_ablation_f1000.json
+for R in 1.0 1.4; do  # does psi pass its fields on, and does mu read them?
+  [ -f "results/experiments/field_use_f1000_$R.json" ] || .venv/bin/python scripts/field_use.py "$RUNS/f1000" \
+    --radius "$R" --json "results/experiments/field_use_f1000_$R.json" > /dev/null
+done
+train f2000 --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl 1.0 --rounds 4 \
+  --init "$RUNS/f6800-init" $MIX --iters 2000
+cp "$RUNS/f2000/manifest.json" results/experiments/run_f2000.json
+heldout f2000 200
 fi
