@@ -85,4 +85,18 @@ train f2000 --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl
   --init "$RUNS/f6800-init" $MIX --iters 2000
 cp "$RUNS/f2000/manifest.json" results/experiments/run_f2000.json
 heldout f2000 200
+[ -f results/experiments/relay_ablation_f2000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
+  "$RUNS/f2000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
+  --json results/experiments/relay_ablation_f2000.json
+# The same 1,000 steps with ranges drawn only where relaying pays (0.7-1.4), n = 15 at three ranges.
+train f1000-near --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl 1.0 --rounds 4 \
+  --init "$RUNS/f6800-init" ${MIX/disc:0.6-2.0/disc:0.7-1.4} --iters 1000
+for R in 1.0 1.4 2.0; do
+  [ -f "results/experiments/heldout_f1000-near_$R.json" ] || nice -n 10 $T eval --model "$RUNS/f1000-near" \
+    --sizes 15 --games 200 --jobs 1 --seed 2026 --radio "disc:$R" \
+    --json "results/experiments/heldout_f1000-near_$R.json" > /dev/null
+done
+[ -f results/experiments/relay_ablation_f1000-near.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
+  "$RUNS/f1000-near" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
+  --json results/experiments/relay_ablation_f1000-near.json
 fi
