@@ -41,6 +41,11 @@ heldout() {  # run name, games: closed loop at n = 9, 15 and four disc ranges, t
     "$RUNS/$1" --sizes 9,15 --ranges 1.0,1.4 --states 5000 --seed 2026 --cache "$RUNS/fix" \
     --json "results/experiments/fixable_$1_2026.json" > "$RUNS/fixable_$1.txt"
 }
+ablate() {  # run name: n = 15 at R = 1.0 and 1.4, psi hearing only itself (paired with the held-out games)
+  [ -f "results/experiments/relay_ablation_$1.json" ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
+    "$RUNS/$1" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
+    --json "results/experiments/relay_ablation_$1.json"
+}
 W1=$RUNS/w1-6800  # models/fov360-w1 as of b5d7def
 if [ ! -f "$W1/manifest.json" ]; then
   mkdir -p "$W1"
@@ -56,9 +61,7 @@ train b2000 --fov 360 --width 3 --relay --angle-byte --relay-items --init "$RUNS
 heldout b2000 200
 # News travels? The same games with psi hearing only itself: bytes 1-2 are then the sender's own angle (the edge
 # token), so no relayed item reaches mu.
-[ -f results/experiments/relay_ablation_b1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
-  "$RUNS/b1000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
-  --json results/experiments/relay_ablation_b1000.json
+ablate b1000
 fi
 if row a; then
 warm a6800-init width=3 relay=true angle_byte=true
@@ -74,9 +77,7 @@ train f1000 --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl
 cp "$RUNS/f1000/manifest.json" results/experiments/run_f1000.json
 heldout f1000 200
 # News travels? psi hearing only itself: every field starts afresh at its sender, so none carries news.
-[ -f results/experiments/relay_ablation_f1000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
-  "$RUNS/f1000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
-  --json results/experiments/relay_ablation_f1000.json
+ablate f1000
 for R in 1.0 1.4; do  # does psi pass its fields on, and does mu read them?
   [ -f "results/experiments/field_use_f1000_$R.json" ] || .venv/bin/python scripts/field_use.py "$RUNS/f1000" \
     --radius "$R" --json "results/experiments/field_use_f1000_$R.json" > /dev/null
@@ -85,9 +86,7 @@ train f2000 --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl
   --init "$RUNS/f6800-init" $MIX --iters 2000
 cp "$RUNS/f2000/manifest.json" results/experiments/run_f2000.json
 heldout f2000 200
-[ -f results/experiments/relay_ablation_f2000.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
-  "$RUNS/f2000" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
-  --json results/experiments/relay_ablation_f2000.json
+ablate f2000
 # The same 1,000 steps with ranges drawn only where relaying pays (0.7-1.4), n = 15 at three ranges.
 train f1000-near --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl 1.0 --rounds 4 \
   --init "$RUNS/f6800-init" ${MIX/disc:0.6-2.0/disc:0.7-1.4} --iters 1000
@@ -96,7 +95,5 @@ for R in 1.0 1.4 2.0; do
     --sizes 15 --games 200 --jobs 1 --seed 2026 --radio "disc:$R" \
     --json "results/experiments/heldout_f1000-near_$R.json" > /dev/null
 done
-[ -f results/experiments/relay_ablation_f1000-near.json ] || nice -n 10 .venv/bin/python scripts/relay_ablation.py \
-  "$RUNS/f1000-near" --ranges 1.0,1.4 --sizes 15 --games 200 --seed 2026 --variants "own only" \
-  --json results/experiments/relay_ablation_f1000-near.json
+ablate f1000-near
 fi
