@@ -114,14 +114,19 @@ def test_boundary_items_open_the_sweeps():
     assert torch.allclose(x[0, 1], want[0])
     want = scan.field_fwd(torch.cat([torch.tensor([[80 / 255.0, 0.0]]), at[3:4]], -1))  # agent 3's R
     assert torch.allclose(x[0, 0], want[0])
+    inp, ok = scan.boundary_inputs(own, msgs / 255.0, heard)  # what the beyond head reads: clockwise first
+    assert round(float(inp[0, 0, 0]) * 255) == 80 and round(float(inp[0, 1, 0]) * 255) == 30  # 3's R, 2's L
+    assert inp[0, 0, 3] < 0 < inp[0, 1, 3]  # the senders: clockwise, counter-clockwise
     heard[0, 3] = False  # nobody clockwise
     assert scan.boundary_items(own, msgs / 255.0, heard)[2].tolist() == [[False, True]]
 
 
 def test_tiny_relay_fields_training_with_teacher(tmp_path):
     cfg = TrainConfig(iters=3, batch=8, dagger=1, dagger_games=1, n_max=4, probe_every=0, radio="disc:0.7-1.4",
-                      rounds=3, teacher_kl=1.0, **FIELDS, **TINY)
+                      rounds=3, teacher_kl=1.0, beyond_loss=0.5, **FIELDS, **TINY)
     train(cfg, tmp_path, show_progress=False)
+    head = torch.load(tmp_path / "ckpt.pt", weights_only=False)["head"]  # training-only: a head per side
+    assert {k.split(".")[0] for k in head} == {"0", "1"}
     m = load_model(tmp_path)
     assert m.relay and m.width == 4 and m.manifest["network"]["relay_fields"]
     phi = np.array([[0.0, 0.3, -0.2, 3.0]])
@@ -144,15 +149,15 @@ def test_bad_relay_field_settings_are_refused():
                 dict(relay_fields=True, relay_items=True, width=4, relay=True, angle_byte=True)):
         assert Config(**bad).problems()
     assert not Config(**FIELDS).problems()
-    cfg = TrainConfig(beyond_loss=0.2, **FIELDS)
     from trainer.train import check
 
+    check(TrainConfig(beyond_loss=0.2, **FIELDS))  # the head reads the boundary items
     try:
-        check(cfg)
+        check(TrainConfig(beyond_loss=0.2, width=3, relay=True, angle_byte=True, relay_items=True))
     except ValueError as e:
         assert "--beyond-loss" in str(e)
     else:
-        raise AssertionError("--beyond-loss with --relay-fields was accepted")
+        raise AssertionError("--beyond-loss with --relay-items (no psi that learns) was accepted")
 
 
 def test_lockstep_with_relay_fields_plays_trainer_evals_games(tmp_path, team, no_leaks):

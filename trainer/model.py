@@ -320,12 +320,11 @@ class Scan(nn.Module):
         x = self.relay_in(torch.cat([ru, rb], -1))
         return x, torch.atan2(ru[..., 1], ru[..., 0]), ok
 
-    def boundary_items(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor
-                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """relay_fields: what lies beyond the teammates heard, as two items that open the sweeps: the R of the
-        farthest heard clockwise (bearing -4, before every other item) and the L of the farthest heard counter-
-        clockwise (bearing +4, after every other): own (K, 2), vals (K, J, 4), heard (K, J) -> items (K, 2, d),
-        bearings (K, 2), present (K, 2)."""
+    def boundary_inputs(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """relay_fields: what lies beyond the teammates heard: the R of the farthest heard clockwise and the L of
+        the farthest heard counter-clockwise, each with its arc and its sender in the receiver's frame: own (K, 2),
+        vals (K, J, 4), heard (K, J) -> inputs (K, 2, 4), clockwise first, and present (K, 2)."""
         codes = torch.round(vals * 255.0)  # (K, J, 4)
         off = circ(angle_code(own), codes[..., 0])  # (K, J) levels; the agent's own message is at 0
         arc_l, arc_r = field_arcs(codes[..., 3])
@@ -333,11 +332,18 @@ class Scan(nn.Module):
         j_ccw, has_ccw = farthest_side(off, heard, True)
         u_cw = rotate_into(own, code_unit(codes[..., 0].gather(1, j_cw)))  # (K, 1, 2): the sender in the frame
         u_ccw = rotate_into(own, code_unit(codes[..., 0].gather(1, j_ccw)))
-        fwd = self.field_fwd(torch.cat([vals[..., 2].gather(1, j_cw), arc_r.gather(1, j_cw) / 128.0, u_cw[:, 0]], -1))
-        bwd = self.field_bwd(torch.cat([vals[..., 1].gather(1, j_ccw), arc_l.gather(1, j_ccw) / 128.0, u_ccw[:, 0]],
-                                       -1))
+        cw = torch.cat([vals[..., 2].gather(1, j_cw), arc_r.gather(1, j_cw) / 128.0, u_cw[:, 0]], -1)  # (K, 4)
+        ccw = torch.cat([vals[..., 1].gather(1, j_ccw), arc_l.gather(1, j_ccw) / 128.0, u_ccw[:, 0]], -1)
+        return torch.stack([cw, ccw], 1), torch.cat([has_cw, has_ccw], 1)
+
+    def boundary_items(self, own: torch.Tensor, vals: torch.Tensor, heard: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """relay_fields: the two boundary inputs as items that open the sweeps: the clockwise one at bearing -4,
+        before every other item, the counter-clockwise one at +4, after every other -> items (K, 2, d),
+        bearings (K, 2), present (K, 2)."""
+        x, ok = self.boundary_inputs(own, vals, heard)
         b = torch.tensor([-4.0, 4.0], device=own.device).expand(own.shape[0], 2)
-        return torch.stack([fwd, bwd], 1), b, torch.cat([has_cw, has_ccw], 1)
+        return torch.stack([self.field_fwd(x[:, 0]), self.field_bwd(x[:, 1])], 1), b, ok
 
     def teammates(self, own: torch.Tensor, vals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Heard messages vals (K, J, w) -> sigma's features (K, J, F) and the sender's bearing in the receiver's
@@ -493,7 +499,8 @@ class TeamNet(nn.Module):
         stale = (own, intr, intr_mask) of the A + 1 latest states, now first ((B, A+1, N, 2), (B, A+1, N, M, 2),
         (B, A+1, N, M)), and age (B, N, N) long: each receiver reads each sender's message of `age` steps ago,
         -1 for none (latency; sim.link.Inbox). relay_state (with aux): also a relay's r, what its psi made of the
-        last round's messages (B, N, F) (zeros for other networks), for training-only heads."""
+        last round's messages (B, N, F) (zeros for other networks; relay_fields: its boundary inputs (B, N, 2, 4)
+        and whether each is present (B, N, 2)), for training-only heads."""
         B, N, M = intr_mask.shape
         rho, a = self.perceive(own, intr, intr_mask)  # (B, N, 2F), (B, N, M, F)
         r = rho.new_zeros(B, N, self.feat)
@@ -543,6 +550,10 @@ class TeamNet(nn.Module):
                 s = (self.sigma(team) * recv.unsqueeze(-1).to(rho.dtype)).sum(2)
             logits = self.nu(torch.cat([rho, s], -1))
         if aux and relay_state:
+            if hasattr(self, "tau_l"):  # relay_fields: what each agent's two boundary items read, for a head
+                x, ok = self.scan.boundary_inputs(own.reshape(B * N, 2), team.reshape(B * N, N, -1),
+                                                  recv.reshape(B * N, N))
+                return logits, err, (x.reshape(B, N, 2, 4), ok.reshape(B, N, 2))
             return logits, err, r
         return (logits, err) if aux else logits
 

@@ -34,7 +34,7 @@ from sim.ticks import Ticks
 from trainer.data import Pool, label, past_obs, random_states, size_weights, visited
 from trainer.evaluate import team_policy
 from trainer.export import Mu, export_model, load_shipped, psi_of
-from trainer.model import Config, TeamNet, param_count
+from trainer.model import Config, TeamNet, mlp, param_count
 
 
 @dataclass
@@ -83,9 +83,10 @@ class TrainConfig(Config):
     teacher_kl: float = option(0.0, "Weight of a KL term toward a detached teacher: the same network with every "
                                "teammate in range (no radio, the same comm-dropout and rounds), on the employed "
                                "defenders.", min=0.0)
-    beyond_loss: float = option(0.0, "relay: weight of a training-only head on psi's relay features r that predicts "
-                                "how many teammates beyond the agent's radio range lie in each of BEYOND_BINS "
-                                "angular bins on each side (Poisson loss).", min=0.0)
+    beyond_loss: float = option(0.0, "relay: weight of a training-only head on psi's relay features r (with "
+                                "--relay-fields: on each of mu's two boundary items) that predicts how many "
+                                "teammates beyond the agent's radio range lie in each of BEYOND_BINS angular bins "
+                                "on each side (on that side; Poisson loss).", min=0.0)
     init: str = option("", "Start from this model folder's weights (fine-tuning; the network settings must "
                        "match). DAgger's first round is then at step 0, from the model's own games.")
 
@@ -98,8 +99,8 @@ def check(cfg: TrainConfig) -> None:
     problems = cfg.problems()
     if cfg.bearing_loss > 0 and cfg.arch != "scan":
         problems.append(f"--bearing-loss needs --arch scan (use --bearing-loss 0), got {cfg.bearing_loss}")
-    if cfg.beyond_loss and not (cfg.relay and not cfg.relay_items and not cfg.relay_fields):
-        problems.append("--beyond-loss needs --relay with psi's relay features (not --relay-items or --relay-fields)")
+    if cfg.beyond_loss and not (cfg.relay and not cfg.relay_items):
+        problems.append("--beyond-loss needs --relay with psi's relay features or --relay-fields (not --relay-items)")
     if cfg.teacher_kl and cfg.latency_ms:
         problems.append("--teacher-kl does not train with --latency-ms")
     if cfg.relay and cfg.width == 0:
@@ -309,8 +310,12 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = TeamNet(cfg.model_config())
-    # Training-only: the beyond-range head reads r; it is no part of psi or mu, so it is not exported.
-    head = torch.nn.Linear(cfg.feat, 2 * BEYOND_BINS) if cfg.beyond_loss else None
+    # Training-only: the beyond-range head reads r (relay_fields: a head per side on the boundary item's input, the
+    # field a byte wide, so it needs a hidden layer); it is no part of psi or mu, so it is not exported.
+    head = None
+    if cfg.beyond_loss:
+        head = (torch.nn.ModuleList([mlp(4, cfg.hidden, BEYOND_BINS, 2) for _ in range(2)]) if cfg.relay_fields
+                else torch.nn.Linear(cfg.feat, 2 * BEYOND_BINS))
     opt = torch.optim.Adam(list(net.parameters()) + (list(head.parameters()) if head else []), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iters, eta_min=cfg.lr * 0.05)
     pool = Pool()
@@ -404,7 +409,15 @@ def train(cfg: TrainConfig, out: Path, resume: bool = True, minutes: float | Non
                         t = net(b.own, b.intr, b.intr_mask, b.agent_mask, drop, rounds=full)
                     kl_parts.append(F.kl_div(F.log_softmax(lg[b.employed], -1), F.log_softmax(t[b.employed], -1),
                                              log_target=True, reduction="sum"))
-                if head is not None:  # what lies beyond the radio, as the last round left it unheard
+                if head is not None and cfg.relay_fields:  # what each boundary item says of the unheard teammates
+                    x, ok = r  # (B, N, 2, 4) clockwise first, (B, N, 2)
+                    target = beyond_counts(b.own, b.agent_mask, heard if heard is not None else rounds[-1])
+                    target = target.view(*target.shape[:2], 2, BEYOND_BINS)  # (B, N, 2, BINS) clockwise first
+                    pred = torch.stack([head[0](x[:, :, 0]), head[1](x[:, :, 1])], 2)
+                    m = ok & b.agent_mask.unsqueeze(-1)
+                    if m.any():
+                        beyond_parts.append(F.poisson_nll_loss(pred[m], target[m], log_input=True, reduction="mean"))
+                elif head is not None:  # what lies beyond the radio, as the last round left it unheard
                     target = beyond_counts(b.own, b.agent_mask, rounds[-1] if rounds else heard)
                     beyond_parts.append(F.poisson_nll_loss(head(r)[b.agent_mask], target[b.agent_mask],
                                                            log_input=True, reduction="mean"))
