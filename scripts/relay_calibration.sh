@@ -13,7 +13,8 @@
 # minutes (manifest: training.cpu_s_with_init), and the relay stays within 90 minutes of one core.
 # Seeds: training 11 (states, DAgger games); held out 2026 (games, label states). Nothing is tuned: one recipe
 # per row. RUNS (default ~/runs/relay) holds the runs; one training at a time, nice 10, one thread each.
-# ROWS (default "b a f") picks the rows to run, e.g. ROWS=a scripts/relay_calibration.sh.
+# ROWS (default "b a f") picks the rows to run, e.g. ROWS=a scripts/relay_calibration.sh; ROWS=g: two pushes
+# toward news for (f) (below).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-$HOME/runs/relay}
@@ -96,4 +97,20 @@ for R in 1.0 1.4 2.0; do
     --json "results/experiments/heldout_f1000-near_$R.json" > /dev/null
 done
 ablate f1000-near
+fi
+if row g; then
+# Two pushes toward news within the 90-minute budget (1,700 steps from the same start, the rest of (f)'s recipe):
+#   f1700-beyond: a head per side on mu's boundary item (its field, arc and sender) predicts the teammates beyond
+#   the radio on that side (--beyond-loss 0.3), a direct signal for psi's fields to carry them;
+#   f1700-kl3: the KL toward the network hearing everyone weighed 3 instead of 1.
+warm f6800-init width=4 relay=true angle_byte=true relay_fields=true
+train f1700-beyond --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl 1.0 --beyond-loss 0.3 \
+  --rounds 4 --init "$RUNS/f6800-init" $MIX --iters 1700
+train f1700-kl3 --fov 360 --width 4 --relay --angle-byte --relay-fields --teacher-kl 3.0 --rounds 4 \
+  --init "$RUNS/f6800-init" $MIX --iters 1700
+for r in f1700-beyond f1700-kl3; do
+  cp "$RUNS/$r/manifest.json" "results/experiments/run_$r.json"
+  heldout "$r" 200
+  ablate "$r"
+done
 fi
