@@ -296,7 +296,8 @@ def cores() -> list[str]:
     return out
 
 
-SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets", "fov360-w1-radio", "fov360-w2-relay")
+SHIPPED = ("fov360-w1", "fov180-w2", "fov360-w1-drop30", "fov360-w1-deepsets", "fov360-w1-radio", "fov360-w2-relay",
+           "fov360-w3-relay")
 
 
 def shipped() -> list[str]:
@@ -310,10 +311,16 @@ def shipped() -> list[str]:
         stages = [t]  # a fine-tuned model (--init): the run it started from, then its own
         while "init" in stages[0]:
             stages.insert(0, stages[0]["init"]["training"])
+        if "warm_start" in stages[0]:  # scripts/warm_start.py: the run whose weights it took, then the warm start
+            src = stages[0]["warm_start"]["source_training"]
+            stages[0] = dict(src, command=f"scripts/warm_start.py {src['command'].split('--out ')[-1]}",
+                             iters=0, iters_planned=0, wall_s=0.0)
+            stages.insert(0, src)
         cpu = f"{t.get('cpu_s_with_init', t.get('cpu_s', 0)) / 60:.0f}" if "cpu_s" in t else ""
         commands = ", then ".join(f"`{x['command']}`" for x in stages)
         out.append(row([f"`models/{m}`", man.get("arch", "deepsets"), commands,
-                        " + ".join(f"{x['iters']:,} of {x['iters_planned']:,}" for x in stages), cpu,
+                        " + ".join(f"{x['iters']:,} of {x['iters_planned']:,}" for x in stages if x["iters_planned"]),
+                        cpu,
                         f"{sum(x['wall_s'] for x in stages) / 60:.0f}"]))
     return out
 
@@ -445,7 +452,8 @@ RADIO = [("greedy (no messages)", "radio_greedy"), ("engineered, 1 hop", "radio_
          ("engineered flood (relays every angle)", "radio_flood_{p}"),
          ("fov360-w1 (trained without radio)", "radio_fov360-w1_{p}"),
          ("fov360-w1-radio (radio-trained, 1 hop)", "radio_fov360-w1-radio_{p}"),
-         ("fov360-w2-relay (relay)", "radio_fov360-w2-relay_{p}")]
+         ("fov360-w2-relay (relay, learned bytes)", "radio_fov360-w2-relay_{p}"),
+         ("fov360-w3-relay (relay, relayed angles)", "radio_fov360-w3-relay_{p}")]
 
 
 def radio(n: int) -> Sweep:
