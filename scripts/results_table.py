@@ -311,16 +311,13 @@ def shipped() -> list[str]:
         stages = [t]  # a fine-tuned model (--init): the run it started from, then its own
         while "init" in stages[0]:
             stages.insert(0, stages[0]["init"]["training"])
-        if "warm_start" in stages[0]:  # scripts/warm_start.py: the run whose weights it took, then the warm start
-            src = stages[0]["warm_start"]["source_training"]
-            stages[0] = dict(src, command=f"scripts/warm_start.py {src['command'].split('--out ')[-1]}",
-                             iters=0, iters_planned=0, wall_s=0.0)
-            stages.insert(0, src)
+        commands = [x["command"] for x in stages]
+        if "warm_start" in stages[0]:  # scripts/warm_start.py trained nothing: the run whose weights it took
+            stages[0] = stages[0]["warm_start"]["source_training"]
+            commands[:1] = [stages[0]["command"], f"scripts/warm_start.py {stages[0]['command'].split('--out ')[-1]}"]
         cpu = f"{t.get('cpu_s_with_init', t.get('cpu_s', 0)) / 60:.0f}" if "cpu_s" in t else ""
-        commands = ", then ".join(f"`{x['command']}`" for x in stages)
-        out.append(row([f"`models/{m}`", man.get("arch", "deepsets"), commands,
-                        " + ".join(f"{x['iters']:,} of {x['iters_planned']:,}" for x in stages if x["iters_planned"]),
-                        cpu,
+        out.append(row([f"`models/{m}`", man.get("arch", "deepsets"), ", then ".join(f"`{c}`" for c in commands),
+                        " + ".join(f"{x['iters']:,} of {x['iters_planned']:,}" for x in stages), cpu,
                         f"{sum(x['wall_s'] for x in stages) / 60:.0f}"]))
     return out
 

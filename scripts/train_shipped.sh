@@ -26,6 +26,6 @@ one fov360-w2-relay "--fov 360 --width 2 --relay --radio disc:0.3-2.0 --iters 40
 wait
 # The relay that ships, fov360-w3-relay (docs/radio.md, "The shipped relay"): 3 bytes, its own angle and the angles
 # of the farthest teammates it heard on each side (fixed, --relay-items); only mu learns, 2,000 steps from
-# fov360-w1 as of commit b5d7def (before its fine-tune on larger teams), 85 CPU minutes with those 54. It is row
+# fov360-w1 as of commit b5d7def (before its fine-tune on larger teams), 84 CPU minutes with those 54. It is row
 # (b)'s run b2000 of the relays' calibration: `ROWS=b scripts/relay_calibration.sh`, then copy
 # ~/runs/relay/b2000/{psi.pt,mu.pt,manifest.json,log.jsonl} into models/fov360-w3-relay.
